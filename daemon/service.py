@@ -3,15 +3,17 @@
 One thread does everything: a ``zmq.Poller`` watches the frames SUB socket, the control ROUTER
 and the OSC UDP socket (a plain datagram socket, read here and parsed by
 ``motionwords.protocol.osc``, so python-osc's sleeping dispatcher and 8 KiB buffer are never
-involved). Each turn drains up to ``service.max_batch`` messages per socket, hands every decoded
-frame to :class:`StreamTable`, and publishes rankings and events on the results PUB and to the
-OSC destinations. Every message gets its own ``try``: a ``ProtocolError`` is counted by reason
-(rate-limited warning) and dropped; anything else is logged with its traceback, counted as
-``internal`` and dropped. One stream's garbage never stops the others.
+involved). Each turn drains up to ``service.max_batch`` messages per socket, hands the decoded
+frames to :class:`StreamTable` in small groups (one feature batch each), and publishes rankings
+and events on the results PUB and to the OSC destinations. Every message gets its own ``try``
+(a frame's is in ``StreamTable.handle_many``, which hands its error back): a ``ProtocolError``
+is counted by reason (rate-limited warning) and dropped; anything else is logged with its
+traceback, counted as ``internal`` and dropped. One stream's garbage never stops the others.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import signal
 import socket
@@ -39,6 +41,15 @@ WARN_INTERVAL_S = 5.0
 POLL_TIMEOUT_MS = 50
 #: Frames queued in libzmq before it drops (about 10 s of 16 streams at 120 Hz).
 FRAMES_RCVHWM = 20_000
+#: Most frames handed to the stream table at once (StreamTable.handle_many). A group shares
+#: the fixed cost of one feature batch; 16 (one frame of each of 16 streams) already takes
+#: most of the saving, and bounds what a ranking frame waits for when frames queue up.
+FRAMES_PER_GROUP = 16
+#: Frames taken in one turn past which the loop counts as behind its senders (16 frames of
+#: each of 16 streams, ~0.13 s of them at 120 Hz): ranking frames then stop closing their
+#: group early. Far above a normal turn, so that a short stall of the machine does not
+#: lengthen the latency of the rankings that follow it.
+BEHIND_FRAMES = 256
 
 
 class Service:
@@ -176,21 +187,51 @@ class Service:
 
     # -- frames -------------------------------------------------------------------
     def _drain_frames(self) -> None:
-        for _ in range(self.config.service.max_batch):
+        # Decoded frames go to the table in groups, whose feature rows are computed as one
+        # batch (StreamTable.handle_many). A group goes as soon as the socket is empty, it
+        # is full, or its last frame will rank: latency_ms counts from a frame's receipt,
+        # so a ranking frame waits for no later frame (the frames between two hops rank
+        # nothing, and they are what gets batched). Once a turn has taken more than
+        # BEHIND_FRAMES the loop is behind, frames wait in the socket anyway, and full
+        # groups are what catches up.
+        group: list[tuple[Frame, float]] = []
+        for n_taken in range(self.config.service.max_batch):
             try:
                 parts = self.frames.recv_multipart(zmq.NOBLOCK)
             except zmq.Again:
-                return
+                break
             received = time.monotonic()
             self.frames_in += 1
-            self._guard(self._handle_frame_parts, parts, received)
+            try:
+                frame = self._decode_frame(parts)
+                ranks = n_taken < BEHIND_FRAMES and self.table.ranks_due(frame)
+            except Exception as exc:  # noqa: BLE001 - counted and dropped, as _guard does
+                self._count_error(exc)
+                continue
+            group.append((frame, received))
+            if ranks or len(group) >= FRAMES_PER_GROUP:
+                self._handle_frames(group)
+                group = []
+        if group:
+            self._handle_frames(group)
 
-    def _handle_frame_parts(self, parts: list[bytes], received: float) -> None:
+    def _decode_frame(self, parts: list[bytes]) -> Frame:
         msg = wire.decode(parts, self.limits)
         if not isinstance(msg, Frame):
             raise ProtocolError(f"the frames socket takes frame messages, got {type(msg).__name__}",
                                 reason="wrong_message_type")
-        self._publish(self.table.handle(msg, received))
+        return msg
+
+    def _handle_frames(self, group: list[tuple[Frame, float]]) -> None:
+        try:
+            out, errors = self.table.handle_many(group)
+        except Exception as exc:  # noqa: BLE001 - handle_many hands frame errors back; this is a bug
+            self.drops["internal"] += len(group) - 1  # every frame of the group is lost
+            self._count_error(exc)
+            return
+        for exc in errors:
+            self._count_error(exc)
+        self._publish(out)
 
     def _drain_osc(self) -> None:
         assert self._osc_in is not None and self._assembler is not None
@@ -217,9 +258,14 @@ class Service:
         """Run one message's handling; count and drop whatever it raises."""
         try:
             fn(*args)
-        except ProtocolError as exc:
-            self._drop(exc.reason, str(exc))
         except Exception as exc:  # noqa: BLE001 - one bad message must never stop the loop
+            self._count_error(exc)
+
+    def _count_error(self, exc: Exception) -> None:
+        """Count a dropped message: by reason for a ProtocolError, as ``internal`` otherwise."""
+        if isinstance(exc, ProtocolError):
+            self._drop(exc.reason, str(exc))
+        else:
             self.drops["internal"] += 1
             # The traceback once per interval: a bug hit by every frame must not flood the log.
             now = time.monotonic()
@@ -237,16 +283,23 @@ class Service:
 
     # -- results ------------------------------------------------------------------
     def _publish(self, out: Outputs) -> None:
+        # One try per message: a result that fails to encode (a bug) costs only itself.
         for rank in out.ranks:
-            self._send(wire.encode(rank))
-            self.ranks_out += 1
-            if self._osc_destinations:
-                self._osc_send(osc.rank_bundle(rank, self.engine.n_clips, n_slots=self.table.params.top_k))
+            try:
+                self._send(wire.encode(rank))
+                self.ranks_out += 1
+                if self._osc_destinations:
+                    self._osc_send(osc.rank_bundle(rank, self.engine.n_clips, n_slots=self.table.params.top_k))
+            except Exception as exc:  # noqa: BLE001
+                self._count_error(exc)
         for event in out.events:
-            self._send(wire.encode(event))
-            self.events_out += 1
-            if self._osc_destinations:
-                self._osc_send(osc.event_message(event))
+            try:
+                self._send(wire.encode(event))
+                self.events_out += 1
+                if self._osc_destinations:
+                    self._osc_send(osc.event_message(event))
+            except Exception as exc:  # noqa: BLE001
+                self._count_error(exc)
 
     def _send(self, parts: list[bytes]) -> None:
         try:
@@ -370,9 +423,9 @@ class Service:
 
 
 def _params_dict(p: LiveParams) -> dict[str, Any]:
+    # Every MatchParams field is a live parameter, so a new one needs no change here.
     return {"window_s": p.window_s, "hop_s": p.hop_s, "top_k": p.top_k, "min_fill": p.min_fill,
-            "enter": p.match.enter, "exit": p.match.exit, "min_hold_s": p.match.min_hold_s,
-            "switch_margin": p.match.switch_margin}
+            **{f.name: getattr(p.match, f.name) for f in dataclasses.fields(p.match)}}
 
 
 def _params_from(p: LiveParams, args: dict[str, Any]) -> LiveParams:
@@ -388,7 +441,8 @@ def _params_from(p: LiveParams, args: dict[str, Any]) -> LiveParams:
         raise ValueError(f"top_k must be an integer, got {args['top_k']!r}")
     window_args = {k: (int(v) if k == "top_k" else float(v)) for k, v in args.items()
                    if k in ("window_s", "hop_s", "top_k", "min_fill")}
-    match_args = {k: float(v) for k, v in args.items() if k in ("enter", "exit", "min_hold_s", "switch_margin")}
+    match_keys = {f.name for f in dataclasses.fields(p.match)}
+    match_args = {k: float(v) for k, v in args.items() if k in match_keys}
     return LiveParams(window=replace(p.window, **window_args), match=replace(p.match, **match_args))
 
 

@@ -4,8 +4,10 @@ One frame's path through here: stream lookup (created on its first valid frame) 
 rate checks -> rig mapping to canonical joints -> :class:`StreamFeaturizer` (resampling by time to
 the analysis rate) -> nearest motion word -> sliding window with incremental scores -> at each
 hop, the top-K clips (a :class:`Rank`) and the hysteresis matcher's start/end events. Nothing here
-opens a socket: the service loop feeds :meth:`StreamTable.handle` decoded frames and publishes
-what it returns, and the offline tagger feeds the very same table, so both give one timeline.
+opens a socket: the service loop feeds :meth:`StreamTable.handle_many` groups of decoded frames
+(their feature rows computed as one batch, with the very bits one frame at a time gives) and
+publishes what it returns, and the offline tagger feeds the very same table frame by frame
+(:meth:`StreamTable.handle`), so both give one timeline.
 """
 
 from __future__ import annotations
@@ -14,13 +16,15 @@ import logging
 import math
 import time
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from motionwords.daemon.config import Config, WindowConfig
-from motionwords.daemon.engine.features import FEATURE_NAMES, StreamFeaturizer
+from motionwords.daemon.engine.features import FEATURE_NAMES, N_JOINTS, StreamFeaturizer, _finish_many
 from motionwords.daemon.engine.matching import Matcher, MatchEvent, MatchParams
 from motionwords.daemon.engine.scoring import ScoringTables
 from motionwords.daemon.engine.store import load_index
@@ -36,6 +40,8 @@ log = logging.getLogger(__name__)
 #: Candidates handed to the matcher: more than top-K, so an active motion that slips to
 #: rank K+1 is still seen with its real score instead of 0.
 N_MATCH_CANDIDATES = 10
+# StreamTable.handle_many's queued pipeline work: [kind, frame number, pipeline, ...].
+_FLUSH, _RESET, _PUSH = "flush", "reset", "push"
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,21 +192,34 @@ class StreamPipeline:
         self.up = up
         window, hop, min_fill, self._event_fill = params.frames(engine.rate_hz)
         self.featurizer = StreamFeaturizer(engine.rate_hz)
-        # Live words are assigned the way the index counted its documents: hard, or soft
-        # over the nearest build.soft_words words (build.fit_engine).
+        # Live words are assigned the way the index counted its documents (build.fit_engine):
+        # one word per frame for one plain vocabulary and hard assignment, otherwise the
+        # build.soft_words nearest words of every vocabulary, weighted.
+        vocabulary = engine.vocabulary
         self._soft_words = int(engine.build_config.get("soft_words", 1))
         self._soft_width = float(engine.build_config.get("soft_width", 1.5))
+        self._weighted = self._soft_words > 1 or not vocabulary.is_plain
         self.scorer = WindowScorer(engine.tables, window, hop, min_fill_frames=min_fill,
-                                   n_words_per_frame=self._soft_words)
+                                   n_words_per_frame=self._soft_words * vocabulary.n_blocks)
         self.matcher = Matcher(params.match)
-        self._vocab_transform = engine.vocabulary._transform
-        self._vocab_transform_soft = engine.vocabulary._transform_soft
+        self._vocab_transform = vocabulary.vocabularies[0]._transform
+        self._vocab_transform_soft = vocabulary._transform_soft
+        # The rig map and the turn to Y-up as one gather (rigs._canonical_take), known once
+        # the up axis is: given by the sender, or detected from the first frame.
+        self._take: NDArray[np.intp] | None = None
+        self._signs: NDArray[np.float64] | None = None
+        if up is not None:
+            self._take, self._signs = rigs._canonical_take(self.mapping.indices, up)
         self.last_seq: int | None = None
         self.last_t: float | None = None
 
     def reset(self) -> None:
         """Forget the motion so far (window, features, match); keep the rig."""
         self.featurizer.reset()
+        self._reset_scoring()
+
+    def _reset_scoring(self) -> None:
+        # The part of reset() after the featurizer's, which StreamTable.handle_many defers.
         self.scorer.reset()
         self.matcher.reset()
 
@@ -209,21 +228,41 @@ class StreamPipeline:
 
         ``received_s`` is ``time.monotonic()`` when the frame arrived, for the latency field.
         """
-        positions = frame.positions[self.mapping.indices]
-        if self.up is None:
-            self.up = rigs.detect_up_axis(positions[None])
-        canonical = rigs.to_y_up(positions[None], self.up)
-        features = self.featurizer.push(canonical, np.array([frame.t], dtype=np.float64))
         out = Outputs()
-        if features.shape[0] == 0:
-            return out
-        if self._soft_words > 1:
-            words, weights = self._vocab_transform_soft(features, self._soft_words, self._soft_width)
-            self.scorer.push(words, weights)
+        self._push(frame, received_s, out)
+        return out
+
+    def _push(self, frame: Frame, received_s: float, out: Outputs) -> None:
+        """:meth:`push`, appending to ``out``; ``frame`` is a valid Frame of this stream's joints."""
+        step = self._advance(frame)
+        if step is not None:
+            self._complete(frame, received_s, self.featurizer._finish(*step), out)
+
+    def _advance(self, frame: Frame) -> tuple[NDArray[np.float64], bool] | None:
+        """First half of :meth:`_push`: rig map, Y-up and resampling; the featurizer's step or None.
+
+        A Frame has already checked its positions (float32, shape, finite), so this and
+        :meth:`_complete` call the engine's private twins, which skip those checks.
+        """
+        if self._take is None:
+            if self.up is None:
+                self.up = rigs.detect_up_axis(frame.positions[self.mapping.indices][None])
+            self._take, self._signs = rigs._canonical_take(self.mapping.indices, self.up)
+        # float64 once, here: the featurizer computes in float64 and keeps this array.
+        canonical = frame.positions.reshape(-1).take(self._take).astype(np.float64).reshape(N_JOINTS, 3)
+        if self._signs is not None:
+            canonical *= self._signs
+        return self.featurizer._advance(canonical, frame.t)
+
+    def _complete(self, frame: Frame, received_s: float, features: NDArray[np.float32], out: Outputs) -> None:
+        """Second half of :meth:`_push`: the frame's feature rows -> words -> window, and at a hop
+        the ranking and the matcher's events."""
+        if self._weighted:
+            self.scorer._push(*self._vocab_transform_soft(features, self._soft_words, self._soft_width))
         else:
-            self.scorer.push(self._vocab_transform(features))
+            self.scorer._push(self._vocab_transform(features).reshape(-1, 1), None)
         if not self.scorer.due():
-            return out
+            return
         self.scorer.clear_due()
         n_candidates = max(self.params.top_k, N_MATCH_CANDIDATES)
         top = self.scorer.top(min(n_candidates, self.engine.n_clips))
@@ -248,7 +287,6 @@ class StreamPipeline:
         latency_ms = (time.monotonic() - received_s) * 1000.0
         out.ranks.append(Rank(stream=self.stream, seq=frame.seq, t=frame.t, latency_ms=latency_ms,
                               results=tuple(entries), window_s=self.params.window_s))
-        return out
 
     def flush(self, t_s: float) -> list[Event]:
         """End an active match (the stream stops or is evicted)."""
@@ -289,7 +327,95 @@ class StreamTable:
 
     # -- frames ------------------------------------------------------------------
     def handle(self, frame: Frame, received_s: float) -> Outputs:
-        """Route one decoded frame; raises ProtocolError subclasses for frames it refuses."""
+        """Route one decoded frame; raises ProtocolError subclasses for frames it refuses.
+
+        ``received_s`` is the frame's arrival time (``time.monotonic()``): the rate limit
+        and idle rules read it, and a ranking's ``latency_ms`` counts from it.
+        """
+        out, errors = self.handle_many(((frame, received_s),))
+        if errors:
+            raise errors[0]
+        return out
+
+    def handle_many(self, frames: Iterable[tuple[Frame, float]]) -> tuple[Outputs, list[Exception]]:
+        """:meth:`handle` of several ``(frame, received_s)`` in arrival order, as one batch.
+
+        Same state, outputs (in the same order) and refusals as calling :meth:`handle` on
+        each in turn, but the feature rows of all the frames come from one numpy batch
+        (``features._finish_many``), whose fixed cost would otherwise be paid per frame.
+        Two passes: every frame's checks, rig map and resampling in arrival order, queueing
+        its pipeline work (match flushes, resets, the frame itself); then the rows of every
+        queued frame at once, and the queue in order (words, windows, ranks, events).
+
+        Returns
+        -------
+        out : Outputs
+        errors : list of Exception
+            What :meth:`handle` would have raised for each frame it refused (ProtocolError)
+            or failed on (anything else, a bug), one per such frame; they produce no output.
+        """
+        ops: list[list] = []
+        errors: list[Exception] = []
+        failed: set[int] = set()
+        for n, (frame, received_s) in enumerate(frames):
+            try:
+                self._route(n, frame, received_s, ops)
+            except Exception as exc:  # noqa: BLE001 - handed back per frame, as handle() raises it
+                errors.append(exc)
+                failed.add(n)
+        pushes = [op for op in ops if op[0] is _PUSH]
+        try:
+            rows: list | None = _finish_many([(op[2].featurizer, *op[5]) for op in pushes]) if pushes else []
+        except Exception:  # noqa: BLE001 - a bug in the batch: redo it per frame below, so it hits one
+            rows = None
+        if rows is not None:
+            for op, features in zip(pushes, rows):
+                op[5] = features
+        out = Outputs()
+        skip = current = -1
+        marks = (0, 0)
+        for op in ops:
+            kind, n, p = op[0], op[1], op[2]
+            if n == skip:
+                continue
+            if n != current:
+                current, marks = n, (len(out.ranks), len(out.events))
+            try:
+                if kind is _FLUSH:
+                    events = p.flush(op[3])
+                    # A frame refused after its stream's match was ended (an unmappable rig
+                    # change): the match stays ended, its events go with the frame.
+                    if n not in failed:
+                        out.events.extend(events)
+                elif kind is _RESET:
+                    p._reset_scoring()
+                else:
+                    features = op[5] if rows is not None else p.featurizer._finish(*op[5])
+                    p._complete(op[3], op[4], features, out)
+            except Exception as exc:  # noqa: BLE001 - as handle() would raise it: the frame's output goes
+                del out.ranks[marks[0]:], out.events[marks[1]:]
+                if n not in failed:  # one error per frame
+                    errors.append(exc)
+                skip = n
+        return out, errors
+
+    def ranks_due(self, frame: Frame) -> bool:
+        """Whether handling ``frame`` now would most likely publish a ranking.
+
+        A hint for grouping frames (the service hands a group to :meth:`handle_many` at
+        once when its last frame will rank, so that ranking waits for no later frame); it
+        reads the stream's state as it is, frames still waiting in a group aside, and
+        changes nothing. Results never depend on how frames are grouped.
+        """
+        slot = self.streams.get(frame.stream)
+        if slot is None:
+            return False
+        p = slot.pipeline
+        n_rows = p.featurizer._n_rows_at(frame.t)
+        return n_rows > 0 and p.scorer._due_after(n_rows)
+
+    def _route(self, n: int, frame: Frame, received_s: float, ops: list[list]) -> None:
+        """First pass of :meth:`handle_many` for frame number ``n``: checks and state, queueing into ``ops``."""
         joints = self._joints_of(frame)
         slot = self.streams.get(frame.stream)
         if slot is None:
@@ -301,11 +427,12 @@ class StreamTable:
             slot = self._open(frame, joints, received_s)
         elif joints != slot.pipeline.joints:
             self.counts["rig_changes"] += 1
-            out = Outputs(events=slot.pipeline.flush(frame.t))
+            ops.append([_FLUSH, n, slot.pipeline, frame.t])
             slot = self._open(frame, joints, received_s)
-            out.extend(self._push(slot, frame, received_s))
-            return out
-        return self._push(slot, frame, received_s)
+        self._check(n, slot, frame, received_s, ops)
+        step = slot.pipeline._advance(frame)
+        if step is not None:
+            ops.append([_PUSH, n, slot.pipeline, frame, received_s, step])
 
     def _joints_of(self, frame: Frame) -> tuple[str, ...]:
         if frame.joints is not None:
@@ -336,7 +463,8 @@ class StreamTable:
     def _burst(self) -> float:
         return max(10.0, self.config.streams.max_frame_rate_hz * 0.5)
 
-    def _push(self, slot: _StreamSlot, frame: Frame, received_s: float) -> Outputs:
+    def _check(self, n: int, slot: _StreamSlot, frame: Frame, received_s: float, ops: list[list]) -> None:
+        """The per-stream rules (rate limit, sequence, time, rate changes) for frame ``n``."""
         p = slot.pipeline
         # Token bucket per stream: a flooding sender loses its own excess frames only.
         rate = self.config.streams.max_frame_rate_hz
@@ -347,7 +475,6 @@ class StreamTable:
             raise LimitExceeded(f"stream '{frame.stream}' sends faster than {rate:g} frames/s "
                                 "(streams.max_frame_rate_hz)", reason="rate_limited")
         slot.tokens -= 1.0
-        out = Outputs()
         if p.last_seq is not None:
             if frame.seq == p.last_seq:
                 raise InvalidFrame(f"stream '{frame.stream}' repeated seq {frame.seq}", reason="duplicate_seq")
@@ -355,8 +482,7 @@ class StreamTable:
                 # A sender that restarted counts from 0 again, or its clock jumped back.
                 if frame.seq == 0 or (p.last_t is not None and frame.t < p.last_t - 0.5):
                     self.counts["stream_restarts"] += 1
-                    out.events.extend(p.flush(p.last_t or frame.t))
-                    p.reset()
+                    self._queue_reset(n, p, p.last_t or frame.t, ops)
                     p.last_seq = p.last_t = None
                     slot.dt_ema_s = None
                     slot.last_refused_seq = -1
@@ -371,13 +497,23 @@ class StreamTable:
             if dt <= 0:
                 raise InvalidFrame(f"stream '{frame.stream}' time {frame.t} is not after {p.last_t}",
                                    reason="time_not_increasing")
-            self._watch_rate(slot, frame, dt, out)
+            self._watch_rate(n, slot, frame, dt, ops)
         p.last_seq, p.last_t = frame.seq, frame.t
         slot.n_frames += 1
-        out.extend(p.push(frame, received_s))
-        return out
 
-    def _watch_rate(self, slot: _StreamSlot, frame: Frame, dt: float, out: Outputs) -> None:
+    @staticmethod
+    def _queue_reset(n: int, p: StreamPipeline, t_s: float, ops: list[list]) -> None:
+        """End the match at ``t_s`` and forget the motion: ``p.flush(t_s); p.reset()``, queued.
+
+        The featurizer resets now (the frames after this one are resampled in the first
+        pass); the match flush and the window and matcher resets wait for the frames
+        queued before them.
+        """
+        ops.append([_FLUSH, n, p, t_s])
+        p.featurizer.reset()
+        ops.append([_RESET, n, p])
+
+    def _watch_rate(self, n: int, slot: _StreamSlot, frame: Frame, dt: float, ops: list[list]) -> None:
         """Reset a stream whose frame rate changes for good (a new source on the same id)."""
         if slot.dt_ema_s is None:
             slot.dt_ema_s = dt
@@ -390,8 +526,7 @@ class StreamTable:
         slot.n_rate_outliers += 1
         if slot.n_rate_outliers >= 8:
             self.counts["rate_changes"] += 1
-            out.events.extend(slot.pipeline.flush(frame.t))
-            slot.pipeline.reset()
+            self._queue_reset(n, slot.pipeline, frame.t, ops)
             slot.dt_ema_s = dt
             slot.n_rate_outliers = 0
 

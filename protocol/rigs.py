@@ -101,6 +101,10 @@ UP_AXES: dict[str, tuple[tuple[int, int], tuple[int, int], tuple[int, int]]] = {
     "-x": ((1, 1), (0, -1), (2, 1)),  # (x, y, z) -> (y, -x, z): -90 degrees about Z
 }
 
+#: Per up axis: the source axis of each output component, and the output components negated.
+_UP_SOURCE = {up: [axis for axis, _ in spec] for up, spec in UP_AXES.items()}
+_UP_NEGATED = {up: tuple(k for k, (_, sign) in enumerate(spec) if sign < 0) for up, spec in UP_AXES.items()}
+
 _HEAD, _L_ANKLE, _R_ANKLE = (CANONICAL_JOINTS.index(j) for j in ("head", "l_ankle", "r_ankle"))
 
 
@@ -293,12 +297,40 @@ def to_y_up(positions: NDArray[np.floating], up: str) -> NDArray[np.floating]:
     positions = np.asarray(positions)
     if positions.ndim == 0 or positions.shape[-1] != 3:
         raise ValueError(f"positions must have a last axis of 3, got shape {positions.shape}")
-    source = [axis for axis, _ in UP_AXES[up]]
-    out = positions[..., source]  # fancy indexing: already a copy
-    for k, (_, sign) in enumerate(UP_AXES[up]):
-        if sign < 0:
-            np.negative(out[..., k], out=out[..., k])
+    return _to_y_up(positions, up)
+
+
+def _to_y_up(positions: NDArray[np.floating], up: str) -> NDArray[np.floating]:
+    """:func:`to_y_up` without validation: ``up`` a key of :data:`UP_AXES`, last axis 3."""
+    out = positions[..., _UP_SOURCE[up]]  # fancy indexing: already a copy
+    for k in _UP_NEGATED[up]:
+        np.negative(out[..., k], out=out[..., k])
     return out
+
+
+def _canonical_take(indices: NDArray[np.integer], up: str) -> tuple[NDArray[np.intp], NDArray[np.float64] | None]:
+    """One gather doing a joint selection and the rotation to Y-up, for a live stream's frames.
+
+    For ``positions`` of shape ``(n_joints, 3)``, ``flat`` and ``signs`` returned here give
+    ``positions.reshape(-1).take(flat).reshape(-1, 3) * signs`` (``signs`` skipped when None,
+    every sign being +1) equal, bit for bit, to ``to_y_up(positions[indices], up)``: both
+    only pick components and flip signs. Assumes ``up`` is a key of :data:`UP_AXES` and the
+    indices are valid joint rows (a :class:`RigMapping`'s).
+
+    Returns
+    -------
+    flat : intp (3 * len(indices),)
+        Index into the flattened ``(n_joints * 3,)`` positions, in canonical-joint-major order.
+    signs : float64 (len(indices), 3) or None
+        +1 or -1 per output component; None when all are +1 (the Y-up case).
+    """
+    source = np.asarray(_UP_SOURCE[up], dtype=np.intp)
+    flat = (np.asarray(indices, dtype=np.intp)[:, None] * 3 + source[None, :]).reshape(-1)
+    if not _UP_NEGATED[up]:
+        return flat, None
+    signs = np.ones((len(indices), 3))
+    signs[:, list(_UP_NEGATED[up])] = -1.0
+    return flat, signs
 
 
 def canonical_positions(

@@ -258,7 +258,9 @@ def _decode(frames: Sequence[bytes], limits: Limits, expect: str | None) -> Mess
     if n_parts not in (1, 2):
         raise DecodeError(f"message has {n_parts} ZeroMQ parts; must be [topic, payload] or [payload]",
                           reason="bad_parts")
-    n_bytes = sum(memoryview(part).nbytes for part in frames)
+    n_bytes = 0
+    for part in frames:  # bytes is recv_multipart's usual answer; zmq.Frame and the like too
+        n_bytes += len(part) if type(part) is bytes else memoryview(part).nbytes
     if n_bytes > limits.max_message_bytes:
         raise LimitExceeded(f"message is {n_bytes} bytes; the limit is max_message_bytes="
                             f"{limits.max_message_bytes}", reason="too_large")
@@ -337,6 +339,8 @@ def _unpack(payload: bytes, options: dict[str, int]) -> Any:
 
 
 def _check_version(v: Any) -> None:
+    if type(v) is str and v == PROTOCOL_VERSION:  # nearly every message: skip the regex
+        return
     match = _VERSION_RE.fullmatch(v) if isinstance(v, str) else None
     if match is None:
         raise DecodeError(f"message field 'v' must be a 'major.minor' str such as {PROTOCOL_VERSION!r}, "
@@ -374,9 +378,15 @@ def _frame(m: dict[str, Any], limits: Limits) -> Frame:
     frame = Frame(stream=stream, seq=_get(m, "seq", "frame"), t=_get(m, "t", "frame"), positions=positions,
                   joints=joints, skeleton=skeleton, units=m.get("units", "m"), up=m.get("up"))
     # After construction the names are known to be str; the unpacker caps bound their size.
-    if frame.joints is not None and max(map(len, frame.joints)) > limits.max_name_len:
+    if frame.joints is not None and _longest_name(frame.joints) > limits.max_name_len:
         _check_len(max(frame.joints, key=len), "joint name", limits.max_name_len, "max_name_len")
     return frame
+
+
+# A stream sends the same names with every frame (Frame's own name check is cached the same way).
+@functools.lru_cache(maxsize=256)
+def _longest_name(joints: tuple[str, ...]) -> int:
+    return max(map(len, joints))
 
 
 def _positions(pos: Any, limits: Limits, stream: Any) -> NDArray[np.floating]:

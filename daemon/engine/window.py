@@ -298,31 +298,45 @@ class WindowScorer:
         weights : float shaped like ``words``, finite and >= 0; or None (1 each)
             Soft-assignment weights (``Vocabulary.transform_soft``).
         """
-        win = self.window
         arr = _as_words(words, self.scorer.tables.n_words, "words", max_ndim=2)
-        rows = win._as_rows(arr, "words")
+        rows = self.window._as_rows(arr, "words")
+        w = None if weights is None else _as_weights(weights, arr.shape, "weights").reshape(rows.shape)
+        self._push(rows, w)
+
+    def _push(self, rows: NDArray[np.integer], weights: NDArray[np.floating] | None) -> None:
+        """:meth:`push` without validation: ``rows`` int ``(n, n_words_per_frame)`` valid ids,
+        ``weights`` real, finite, >= 0 and shaped like them, or None (the live path feeds the
+        vocabulary's int32 words and float32 weights straight in)."""
+        win = self.window
         n_new = rows.shape[0]
+        # The small paths go through Python lists, which hold the same numbers whatever the
+        # dtype; the bulk path wants the window's own dtypes.
         if weights is None:
             if win.n_words_per_frame == 1 and win._unit and n_new <= _SMALL and n_new < win.n_frames:
                 self.scorer._update_small(*win._push_small(rows.ravel().tolist()))
             else:
-                ent, lea, ew, lw = win._push(rows, None)
+                ent, lea, ew, lw = win._push(rows.astype(np.intp, copy=False), None)
                 self.scorer._update(ent.ravel(), lea.ravel(), None, None if lw is None else lw.ravel())
+        elif n_new <= _SMALL and n_new < win.n_frames:
+            ent_l, lea_l, ew_l, lw_l = win._push_small_soft(rows.tolist(), weights.tolist())
+            self.scorer._update_small_soft(ent_l, lea_l, ew_l, lw_l)
         else:
-            w = _as_weights(weights, arr.shape, "weights").reshape(rows.shape)
-            if n_new <= _SMALL and n_new < win.n_frames:
-                ent_l, lea_l, ew_l, lw_l = win._push_small_soft(rows.tolist(), w.tolist())
-                self.scorer._update_small_soft(ent_l, lea_l, ew_l, lw_l)
-            else:
-                ent, lea, ew, lw = win._push(rows, w)
-                self.scorer._update(ent.ravel(), lea.ravel(), ew.ravel(), None if lw is None else lw.ravel())
+            ent, lea, ew, lw = win._push(rows.astype(np.intp, copy=False), weights.astype(np.float64, copy=False))
+            self.scorer._update(ent.ravel(), lea.ravel(), ew.ravel(), None if lw is None else lw.ravel())
+        self._n_due += self._n_boundaries(n_new)
+        self._n_pushed += n_new
+
+    def _n_boundaries(self, n_new: int) -> int:
+        """Publishable hop boundaries that pushing ``n_new`` more frames would cross."""
         old, new = self._n_pushed, self._n_pushed + n_new
-        self._n_pushed = new
         # The window holds min(window, j) frames after frame j, so the publishable
         # boundaries are the multiples of hop in (max(old, min_fill - 1), new].
         low = max(old, self.min_fill_frames - 1)
-        if new > low:
-            self._n_due += new // self.hop_frames - low // self.hop_frames
+        return new // self.hop_frames - low // self.hop_frames if new > low else 0
+
+    def _due_after(self, n_new: int) -> bool:
+        """Whether a ranking would be due after pushing ``n_new`` more frames (nothing changes)."""
+        return self._n_due > 0 or self._n_boundaries(n_new) > 0
 
     def reset(self) -> None:
         """Empty the window and the scorer and restart the frame count."""

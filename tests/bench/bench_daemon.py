@@ -7,7 +7,9 @@ Starts ``motionwords serve`` as a child process on loopback ports, then:
    frame's arrival to the rank's encoding), for N = 1 and 16;
 2. throughput: 16 streams sent as fast as the daemon takes them (XPUB with NODROP: the sender
    is held back by ZeroMQ's flow control, nothing is dropped), reporting the frames per second
-   the daemon processed according to its own ``status`` counters, and its drops.
+   the daemon processed according to its own ``status`` counters, and its drops; on Linux also
+   the daemon's CPU time per frame (from ``/proc``), which other load on a shared machine
+   disturbs far less than the wall-clock rate.
 
 Usage::
 
@@ -20,6 +22,7 @@ that is absent). Figures are printed, never asserted: this machine is noisy.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
@@ -137,13 +140,27 @@ def status(ctx) -> dict:
     return request(f"tcp://127.0.0.1:{PORTS['control']}", "status", timeout_ms=5000, context=ctx).result
 
 
-def throughput_run(ctx, frames, seconds: float) -> tuple[float, dict]:
+def cpu_s(pid: int) -> tuple[float, float] | None:
+    """User + system CPU seconds of process ``pid`` so far: its main thread (the service loop)
+    and all its threads (libzmq's I/O thread too); Linux ``/proc`` only, else None."""
+    def read(path: str) -> float:
+        # After the ")" closing the command name: state is field 3, utime and stime 14 and 15.
+        fields = Path(path).read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    try:
+        return read(f"/proc/{pid}/task/{pid}/stat"), read(f"/proc/{pid}/stat")
+    except OSError:
+        return None
+
+
+def throughput_run(ctx, frames, seconds: float, pid: int) -> tuple[float, dict, tuple[float, float] | None]:
     pub = ctx.socket(zmq.XPUB)
     pub.setsockopt(zmq.XPUB_NODROP, 1)
     pub.setsockopt(zmq.SNDHWM, 1000)
     pub.connect(f"tcp://127.0.0.1:{PORTS['frames']}")
     pub.recv()  # the daemon's subscription
     before = status(ctx)
+    cpu_before = cpu_s(pid)
     t0 = time.perf_counter()
     i = 0
     n = len(frames[0])
@@ -162,10 +179,15 @@ def throughput_run(ctx, frames, seconds: float) -> tuple[float, dict]:
         time.sleep(0.05)
     elapsed = time.perf_counter() - t0
     after = status(ctx)
+    cpu_after = cpu_s(pid)
     pub.close(0)
     processed = after["frames_in"] - before["frames_in"]
     drops = {k: v - before["drops"].get(k, 0) for k, v in after["drops"].items() if v - before["drops"].get(k, 0)}
-    return processed / elapsed, drops
+    # The daemon idles (polls) while waiting for the last status: that CPU is counted too.
+    cpu_us = None
+    if cpu_before is not None and cpu_after is not None:
+        cpu_us = tuple((a - b) / processed * 1e6 for a, b in zip(cpu_after, cpu_before))
+    return processed / elapsed, drops, cpu_us
 
 
 def main() -> None:
@@ -189,8 +211,11 @@ def main() -> None:
                 print(f"latency {n_streams:2d} x 120 Hz: {len(lat)} ranks, p50 {q[0]:.3f} ms, p99 {q[1]:.3f} ms, "
                       f"mean {statistics.fmean(lat) if lat else float('nan'):.3f} ms")
             frames = encoded_frames(sources, 16, 120 * 60)
-            fps, drops = throughput_run(ctx, frames, args.seconds)
-            print(f"throughput 16 streams, as fast as taken: {fps:,.0f} frames/s processed; drops {drops or 'none'}")
+            fps, drops, cpu_us = throughput_run(ctx, frames, args.seconds, proc.pid)
+            cpu = "" if cpu_us is None else (f"; daemon CPU {cpu_us[0]:.1f} us/frame in the service loop "
+                                             f"(= {1e6 / cpu_us[0]:,.0f} frames/CPU-s), {cpu_us[1]:.1f} in all threads")
+            print(f"throughput 16 streams, as fast as taken: {fps:,.0f} frames/s processed{cpu}; "
+                  f"drops {drops or 'none'}")
         finally:
             proc.terminate()
             proc.wait(10)

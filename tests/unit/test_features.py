@@ -18,6 +18,7 @@ from motionwords.daemon.engine.features import (
     N_POSE_FEATURES,
     ROOT_MOTION_NAMES,
     StreamFeaturizer,
+    _finish_many,
     column_weights,
     frame_times,
     pose_features,
@@ -468,6 +469,51 @@ def test_stream_keeps_no_reference_to_the_callers_buffer():
         rows.append(sf.push(buf, times[i : i + 1]))
         buf[:] = 0.0  # the service reuses its decode buffer
     assert np.array_equal(np.concatenate(rows), offline(pos, times))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_finishing_many_streams_steps_as_one_batch_gives_each_one_s_bits(seed):
+    # Three featurizers fed one frame at a time, interleaved at random, with a gap (new
+    # segment) on one and a reset on another: rows from one _finish_many over all their
+    # steps must equal, bit for bit, what each featurizer's own push returns.
+    rng = np.random.default_rng(seed)
+    streams = [random_walk(rng, 120) for _ in range(3)]
+    streams[1][1][60:] += 2.0  # a 2 s hole: the second half is a new segment
+    order = rng.permutation(np.repeat(np.arange(3), 120))
+    ref = [StreamFeaturizer(rate_hz=rate) for rate in (30.0, 30.0, 60.0)]
+    got = [StreamFeaturizer(rate_hz=rate) for rate in (30.0, 30.0, 60.0)]
+    expected, rows, steps, nxt = [], [], [], [0, 0, 0]
+    for k, s in enumerate(order.tolist()):
+        i = nxt[s]
+        nxt[s] += 1
+        pos, times = streams[s]
+        if s == 2 and i == 70:
+            ref[2].reset()
+            got[2].reset()  # between two steps of the same batch
+        expected.append(ref[s].push(pos[i : i + 1], times[i : i + 1]))
+        step = got[s]._advance(pos[i].copy(), float(times[i]))
+        if step is not None:
+            steps.append((got[s], *step))
+        if k % 25 == 24 or k == len(order) - 1:  # batches of 25 frames, then the rest
+            rows += _finish_many(steps)
+            steps = []
+    expected = np.concatenate(expected)
+    assert expected.shape[0] > 120 and sum(r.shape[0] for r in rows) == expected.shape[0]
+    assert np.array_equal(np.concatenate(rows), expected)
+    assert got[1].n_gap_restarts == ref[1].n_gap_restarts == 1
+
+
+def test_rows_hint_counts_the_rows_the_next_frame_completes():
+    # ~100 Hz frames onto a 30 Hz grid, with a 2 s hole: 0, 1 or (after the hole) 1 row.
+    pos, times = random_walk(np.random.default_rng(14), 200)
+    times[100:] += 2.0
+    sf, counts = StreamFeaturizer(), set()
+    for i in range(200):
+        hint = sf._n_rows_at(float(times[i]))
+        assert hint == sf.push(pos[i : i + 1], times[i : i + 1]).shape[0]
+        counts.add(hint)
+    assert counts == {0, 1}
+    assert sf._n_rows_at(float(times[-1])) == 0  # a repeated time completes nothing
 
 
 def test_out_of_order_and_repeated_frames_are_dropped_and_counted():

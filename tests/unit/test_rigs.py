@@ -11,6 +11,7 @@ from motionwords.protocol.rigs import (
     SCHEMES,
     UP_AXES,
     RigMapping,
+    _canonical_take,
     canonical_positions,
     detect_up_axis,
     map_joints,
@@ -187,6 +188,25 @@ def test_to_y_up_is_a_proper_rotation_taking_up_to_plus_y(up: str) -> None:
     np.testing.assert_array_equal(matrix @ axis, [0.0, 1.0, 0.0])
     np.testing.assert_array_equal(matrix.T @ matrix, np.eye(3))
     assert np.linalg.det(matrix) == pytest.approx(1.0)  # handedness kept
+
+
+@pytest.mark.parametrize("up", sorted(UP_AXES))
+def test_canonical_take_is_the_joint_selection_then_to_y_up_bit_for_bit(up: str) -> None:
+    # 20 source joints, 15 picked in scrambled order; zeros of both signs, where a
+    # negation must give -0.0 and 0.0 exactly as to_y_up's np.negative does.
+    rng = np.random.default_rng(len(up))
+    positions = rng.normal(size=(20, 3)).astype(np.float32)
+    positions[3] = (0.0, -0.0, 0.0)
+    positions[7] = (-0.0, 0.0, -0.0)
+    indices = rng.permutation(20)[:15].astype(np.int32)
+    indices[:2] = (3, 7)
+    flat, signs = _canonical_take(indices, up)
+    got = positions.reshape(-1).take(flat).astype(np.float64).reshape(15, 3)
+    if signs is not None:
+        got *= signs
+    want = to_y_up(positions[indices], up).astype(np.float64)
+    assert (signs is None) == (up == "y")
+    assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
 
 
 def test_to_y_up_rejects_an_unknown_axis() -> None:

@@ -12,7 +12,7 @@ import pytest
 from motionwords.clients import synth
 from motionwords.daemon.build import build_index
 from motionwords.daemon.config import load_config
-from motionwords.daemon.streams import Engine, StreamTable
+from motionwords.daemon.streams import Engine, StreamPipeline, StreamTable
 from motionwords.protocol.errors import IndexFormatError, InvalidFrame, LimitExceeded
 from motionwords.protocol.kinematics import forward_kinematics
 from motionwords.protocol.messages import Frame
@@ -166,3 +166,99 @@ def test_set_params_rebuilds_windows_and_keeps_streams(engine, wave):
     assert "s" in table.streams
     ranks, _ = feed(table, frames_of(wave)[30:])
     assert ranks and all(len(r.results) <= 2 for r in ranks)
+
+
+def _result_keys(out):
+    """What a table published, latency aside (it is wall-clock time)."""
+    ranks = [(r.stream, r.seq, r.t, r.window_s, [(e.clip, e.score, e.start_s, e.end_s) for e in r.results])
+             for r in out.ranks]
+    return ranks, [(e.stream, e.kind, e.event_id, e.clip, e.score, e.t, e.duration_s) for e in out.events]
+
+
+def test_handle_many_equals_handle_frame_by_frame_through_every_rule(engine, wave):
+    # Five streams interleaved by arrival time, between them hitting every rule: "b" repeats
+    # a seq, sends one late, skips three, then restarts at seq 0; "c" changes rig, then, in
+    # the middle of a match, sends an unmappable rig (the match ends unannounced), then goes on; "d" pauses 2 s (a new resampling segment), then
+    # doubles its rate (a rate change, and the 40 frames/s limit refuses some of it); "e"
+    # is one stream too many. Batches of any size must give what frame-by-frame handling gives.
+    positions, names, ft = wave
+    renamed = tuple("mixamorig:" + n for n in names)
+    config = load_config(None, {"limits.max_streams": 4, "streams.max_frame_rate_hz": 40.0})
+    arrivals = [(f, f.t) for f in frames_of(wave, "a")]
+    b = frames_of(wave, "b")
+    b_order = b[:20] + [b[19], b[15]] + b[24:] + frames_of(wave, "b", t0=b[-1].t - 1.0)[:30]
+    arrivals += [(f, f.t + 0.001) for f in b_order]
+    c = frames_of(wave, "c") + frames_of(wave, "c", seq0=len(positions), t0=len(positions) * ft)
+    c_odd = Frame(stream="c", seq=150, t=c[150].t, positions=np.zeros((2, 3), np.float32), joints=("x", "y"))
+    c_renamed = [replace(f, joints=renamed) for f in c[60:150]] + [c_odd] + [replace(f, joints=renamed) for f in c[151:]]
+    arrivals += [(f, f.t + 0.002) for f in c[:60] + c_renamed]
+    d = frames_of(wave, "d")[:60]
+    d += [replace(f, seq=60 + i, t=d[-1].t + 2.0 + i * ft / 2) for i, f in enumerate(frames_of(wave, "d")[:50])]
+    arrivals += [(f, f.t + 0.003) for f in d]
+    arrivals += [(f, f.t + 0.004) for f in frames_of(wave, "e")[:3]]
+    arrivals.sort(key=lambda item: item[1])
+
+    ref, ref_out, ref_errors = StreamTable(engine, config), [], []
+    for frame, received in arrivals:
+        try:
+            ref_out.append(_result_keys(ref.handle(frame, received)))
+        except (InvalidFrame, LimitExceeded) as exc:
+            ref_errors.append((exc.reason, str(exc)))
+    assert {reason for reason, _ in ref_errors} == {"duplicate_seq", "out_of_order", "rig_unmapped",
+                                                    "too_many_streams", "rate_limited"}
+    assert all(ref.counts[k] for k in ("frames_lost", "stream_restarts", "rig_changes", "rate_changes"))
+    ranks = [r for out in ref_out for r in out[0]]
+    events = [e for out in ref_out for e in out[1]]
+    assert len(ranks) > 40 and {e[1] for e in events} == {"start", "end"}
+
+    rng = np.random.default_rng(3)
+    for sizes in ([len(arrivals)], rng.integers(1, 40, size=len(arrivals)).tolist()):
+        got, got_ranks, got_events, got_errors, i = StreamTable(engine, config), [], [], [], 0
+        for size in sizes:
+            out, errors = got.handle_many(arrivals[i : i + size])
+            i += size
+            got_ranks += _result_keys(out)[0]
+            got_events += _result_keys(out)[1]
+            got_errors += [(exc.reason, str(exc)) for exc in errors]
+            if i >= len(arrivals):
+                break
+        assert got_ranks == ranks and got_events == events
+        assert got_errors == ref_errors
+        assert got.counts == ref.counts and got.describe() == ref.describe()
+
+
+def test_ranks_due_tells_which_frames_will_rank(engine, wave):
+    table = StreamTable(engine, load_config())
+    hints, ranked = [], []
+    for f in frames_of(wave, "a") + frames_of(wave, "b", t0=0.01):
+        hints.append(table.ranks_due(f))
+        ranked.append(bool(table.handle(f, received_s=f.t).ranks))
+    assert hints == ranked and 10 < sum(ranked) < len(ranked) / 2
+
+
+def test_a_frame_failing_inside_a_batch_costs_only_that_frame(engine, wave, monkeypatch):
+    # Stream "b" hits a bug at the end of the second pass (words, window, ranking) of every
+    # frame that completes a feature row, after its ranking was made: that output goes with
+    # the frame, and "a", interleaved with it in the same batches, is untouched.
+    alone = StreamTable(engine, load_config())
+    want = _result_keys(alone.handle_many([(f, f.t) for f in frames_of(wave, "a")])[0])
+    complete = StreamPipeline._complete
+
+    def broken(self, frame, received_s, features, out):
+        complete(self, frame, received_s, features, out)
+        if self.stream == "b":
+            raise RuntimeError("boom")
+
+    monkeypatch.setattr(StreamPipeline, "_complete", broken)
+    table = StreamTable(engine, load_config())
+    both = [item for pair in zip(frames_of(wave, "a"), frames_of(wave, "b")) for item in pair]
+    ranks, events, errors = [], [], []
+    for i in range(0, len(both), 16):
+        out, errs = table.handle_many([(f, f.t) for f in both[i : i + 16]])
+        ranks += _result_keys(out)[0]
+        events += _result_keys(out)[1]
+        errors += errs
+    assert (ranks, events) == want
+    # At 30 Hz nearly every frame completes a 30 Hz row (float rounding moves a few).
+    assert 80 < len(errors) <= table.streams["b"].n_frames == 90
+    assert all(isinstance(e, RuntimeError) for e in errors)

@@ -112,6 +112,43 @@ def test_hop_rule_publishes_once_half_full(toy: ScoringTables) -> None:
     assert WindowScorer(toy, 10, 4, min_fill_frames=1).window.n_frames == 10
 
 
+def test_private_push_takes_the_vocabulary_dtypes_and_matches_push() -> None:
+    # The live path feeds int32 words and float32 weights (n, m) straight to _push; the
+    # window, the scores and the hop count must be those of the validating push.
+    tables, _ = random_tables(seed=13)
+    words, weights = random_soft(np.random.default_rng(13), 120, tables.n_words, 3)
+    words, weights = words.astype(np.int32), weights.astype(np.float32)  # as transform_soft gives them
+    public, private = (WindowScorer(tables, 30, 5, n_words_per_frame=3) for _ in range(2))
+    for lo, hi in zip([0, 1, 2, 3, 5, 40, 41], [1, 2, 3, 5, 40, 41, 120]):  # small and bulk paths
+        public.push(words[lo:hi], weights[lo:hi])
+        private._push(words[lo:hi], weights[lo:hi])
+        assert private.n_hops_due == public.n_hops_due
+    assert np.array_equal(private.window.words(), public.window.words())
+    assert np.array_equal(private.window.weights(), public.window.weights())
+    assert np.array_equal(private.scores(), public.scores())
+    hard_public, hard_private = WindowScorer(tables, 30, 5), WindowScorer(tables, 30, 5)
+    for w in words[:40, 0].tolist():
+        hard_public.push([w])
+        hard_private._push(np.array([[w]], dtype=np.int32), None)  # transform's (n,) as (n, 1)
+    assert np.array_equal(hard_private.scores(), hard_public.scores())
+
+
+def test_due_after_predicts_the_hop_rule_without_changing_anything(toy: ScoringTables) -> None:
+    # window 10 -> min fill 5, hop 4; pushes of 1, 2 or 3 frames at random.
+    ws = WindowScorer(toy, window_frames=10, hop_frames=4)
+    sizes = np.random.default_rng(0).integers(1, 4, size=40).tolist()
+    n_due = 0
+    for n in sizes:
+        before = (ws.n_pushed, ws.n_hops_due)
+        predicted = ws._due_after(n)
+        assert (ws.n_pushed, ws.n_hops_due) == before
+        ws.push(np.zeros(n, dtype=int))
+        assert predicted == ws.due()
+        n_due += ws.due()
+        ws.clear_due()
+    assert 5 < n_due < len(sizes)  # both answers were exercised
+
+
 def test_config_validation(toy: ScoringTables) -> None:
     with pytest.raises(ConfigError, match="whole number of frames >= 1; got 0"):
         SlidingWindow(0)
