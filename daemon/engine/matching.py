@@ -5,8 +5,10 @@ The scorer (``window.py`` over ``scoring.py``) publishes the best clips of a str
 threshold pair and a minimum hold time so that noise cannot make events flicker.
 Candidates are grouped by ``key`` (the clip's label when it has one, else its name,
 see :func:`candidates_from_top`), so library clips sharing a label count as one
-motion. Scoring, ranking and publishing live elsewhere; this module only consumes
-rankings and has no clock of its own (times are stream times, seconds).
+motion, and the leading motion of a ranking is chosen by a soft vote of its candidates
+(``vote_width``) rather than by the single nearest clip. Scoring, ranking and publishing
+live elsewhere; this module only consumes rankings and has no clock of its own (times
+are stream times, seconds).
 """
 
 from __future__ import annotations
@@ -27,8 +29,10 @@ log = logging.getLogger(__name__)
 #: One ranked candidate: (key, clip, label, score), best first in a ranking.
 Candidate = tuple[str, int, str | None, float]
 
-#: Slack on the hold comparison, seconds: absorbs float error in frame times.
-_TIME_EPS_S = 1e-9
+#: Slack on the hold comparison, seconds. BVH stores frame times with 7 digits
+#: (0.0333333 s at 30 Hz), so six 0.1 s hops last 0.5999994 s: without a slack wider
+#: than that rounding a hold of 0.6 s would wait for a seventh hop.
+_TIME_EPS_S = 1e-4
 
 
 @dataclass(frozen=True)
@@ -38,13 +42,17 @@ class MatchParams:
     Parameters
     ----------
     enter : float
-        Score a key must reach (and keep, as top candidate) to start, in (0, 1].
+        Score a key must reach (and keep, as the leading key) to start, in (0, 1].
     exit : float
         Score below which an active key must stay to end, in [0, enter].
     min_hold_s : float
         Seconds each condition must hold before it acts, >= 0.
     switch_margin : float
-        How far the active key must trail a new top key for a switch, in [0, 1].
+        How far the active key must trail a new leading key for a switch, in [0, 1].
+    vote_width : float
+        Width of the soft vote that picks a ranking's leading key, in score (cosine)
+        units, >= 0: each candidate votes ``exp((score - top score) / vote_width)`` for
+        its key. 0 makes the key of the first (best) candidate the leader.
 
     Raises
     ------
@@ -54,11 +62,12 @@ class MatchParams:
 
     enter: float = 0.6
     exit: float = 0.35
-    min_hold_s: float = 0.6
+    min_hold_s: float = 0.7
     switch_margin: float = 0.05
+    vote_width: float = 0.25
 
     def __post_init__(self) -> None:
-        for name in ("enter", "exit", "min_hold_s", "switch_margin"):
+        for name in ("enter", "exit", "min_hold_s", "switch_margin", "vote_width"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value):
                 raise ConfigError(f"must be a finite number; got {value!r}", key=f"match.{name}")
@@ -70,6 +79,9 @@ class MatchParams:
             raise ConfigError(f"must be >= 0 seconds; got {self.min_hold_s}", key="match.min_hold_s")
         if not 0.0 <= self.switch_margin <= 1.0:
             raise ConfigError(f"must be in [0, 1]; got {self.switch_margin}", key="match.switch_margin")
+        if self.vote_width < 0.0:
+            raise ConfigError(f"must be >= 0 (0 = the best candidate leads); got {self.vote_width}",
+                              key="match.vote_width")
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,22 +125,32 @@ class Matcher:
     """Hysteresis over successive rankings of one stream.
 
     With ``score(K)`` the best score among the candidates of key ``K`` (0 when it is
-    absent) and ``top`` the first (best) candidate::
+    absent) and ``lead`` the key that wins the ranking's vote (below)::
 
-                     top is K, score(K) >= enter, for min_hold_s
+                     lead is K, score(K) >= enter, for min_hold_s
             IDLE ─────────────────────────────────────────────▶ ACTIVE(K)   start(K)
              ▲                                                   │    │
              │            score(K) < exit, for min_hold_s        │    │
              └───────────────────────────────────────────────────┘    │   end(K)
                                                                       │
-               top is J != K, score(J) >= enter and                   │
+               lead is J != K, score(J) >= enter and                  │
                score(K) < score(J) - switch_margin, for min_hold_s    ▼
                                                                  ACTIVE(J)   end(K), start(J)
 
+    *Vote*: with ``s_1`` the first (best) candidate's score and ``w = vote_width``, each
+    candidate ``c`` votes ``exp((s_c - s_1) / w)`` for its key (1 for the best, less the
+    further it trails); the lead is the key with the largest sum, ties going to the
+    higher ``score`` and then to the earlier candidate. A key whose several library
+    clips all score close to the top so beats a near-duplicate that has one clip a hair
+    ahead (walk against walk-left, bye against guide), while a clip ahead by several
+    ``w`` still leads alone: ``exp(-3) = 0.05``. With ``w = 0`` the first candidate's
+    key leads. Only the lead changes; thresholds and margins compare ``score``. Every
+    candidate passed votes: the daemon passes max(top_k, 10) per ranking.
+
     Exactly, at each :meth:`update` at time ``t``:
 
-    1. *Lead*: if ``top`` scores >= ``enter`` its key is the lead, timed from the
-       first consecutive update where it was (any other top, or a top below
+    1. *Lead*: if the vote's key scores >= ``enter`` it is the lead, timed from the
+       first consecutive update where it was (any other lead, or a lead below
        ``enter``, restarts the timer).
     2. *Idle*: start the lead's key once its timer reaches ``min_hold_s``.
     3. *Active K*: a switch timer runs while the lead ``J != K`` and
@@ -138,8 +160,8 @@ class Matcher:
        at once (a lead already held long enough starts at the same ``t``).
 
     "For ``min_hold_s``" means the condition held at every update from its first,
-    ``t0``, to ``t`` with ``t - t0 >= min_hold_s`` (less 1 ns, so frame times such as
-    ``n / 120`` do not lose a hop to rounding). Scores between ``exit`` and ``enter``
+    ``t0``, to ``t`` with ``t - t0 >= min_hold_s`` (less 0.1 ms, so frame times rounded
+    to BVH's 7 digits, 0.0333333 s, do not lose a hop). Scores between ``exit`` and ``enter``
     change nothing, whatever the state. Events carry the decision time ``t_s`` (the
     onset was about ``min_hold_s`` earlier). A start's ``score`` is the key's score
     at ``t``; an end carries its start's ``event_id``, the peak score over the match
@@ -160,6 +182,14 @@ class Matcher:
     [('start', 1, 0.5)]
     >>> [(e.kind, e.score, e.duration_s) for e in m.flush(2.0)]
     [('end', 0.8, 1.5)]
+
+    The vote: bye's single clip is first, but guide's two clips just below outvote it
+    (1 against exp(-0.1) + exp(-0.2) = 1.72 for ``w = 0.1``):
+
+    >>> ranking = [("bye", 1, "bye", 0.9), ("guide", 2, "guide", 0.89), ("guide", 5, "guide", 0.88)]
+    >>> m = Matcher(MatchParams(min_hold_s=0.0, vote_width=0.1))
+    >>> [(e.kind, e.key, e.score) for e in m.update(0.0, ranking)]
+    [('start', 'guide', 0.89)]
     """
 
     def __init__(self, params: MatchParams | None = None) -> None:
@@ -179,7 +209,7 @@ class Matcher:
         clock may start again from any value. Event ids keep counting.
         """
         self._active: _Active | None = None
-        self._lead: _Lead | None = None  # top key >= enter, since t
+        self._lead: _Lead | None = None  # leading key >= enter, since t
         self._challenger: tuple[str, float] | None = None  # switch condition, since t
         self._low_since: float | None = None  # active key < exit, since t
         self._last_t: float | None = None
@@ -229,17 +259,16 @@ class Matcher:
     def _update(self, t_s: float, candidates: Sequence[Candidate],
                 best: dict[str, tuple[float, int, str | None]]) -> list[MatchEvent]:
         p = self.params
-        # The first candidate is the best, so best[its key] holds its score and clip.
-        top_key = candidates[0][0] if candidates else None
-        top_score, top_clip, _ = best[top_key] if top_key is not None else (0.0, -1, None)
-        if top_score < p.enter:
-            top_key = None
-        if top_key is None:
+        lead_key = _vote(candidates, best, p.vote_width) if candidates else None
+        lead_score, lead_clip, _ = best[lead_key] if lead_key is not None else (0.0, -1, None)
+        if lead_score < p.enter:
+            lead_key = None
+        if lead_key is None:
             self._lead = None
-        elif self._lead is None or self._lead.key != top_key:
-            self._lead = _Lead(top_key, t_s, top_score, top_clip)
-        elif top_score > self._lead.peak:
-            self._lead.peak, self._lead.peak_clip = top_score, top_clip
+        elif self._lead is None or self._lead.key != lead_key:
+            self._lead = _Lead(lead_key, t_s, lead_score, lead_clip)
+        elif lead_score > self._lead.peak:
+            self._lead.peak, self._lead.peak_clip = lead_score, lead_clip
         active = self._active
         if active is None:
             return self._maybe_start(t_s, best)
@@ -250,10 +279,10 @@ class Matcher:
             self._low_since = None
         elif self._low_since is None:
             self._low_since = t_s
-        if top_key is None or top_key == active.key or score >= top_score - p.switch_margin:
+        if lead_key is None or lead_key == active.key or score >= lead_score - p.switch_margin:
             self._challenger = None
-        elif self._challenger is None or self._challenger[0] != top_key:
-            self._challenger = (top_key, t_s)
+        elif self._challenger is None or self._challenger[0] != lead_key:
+            self._challenger = (lead_key, t_s)
         switch = self._challenger is not None and self._held(self._challenger[1], t_s)
         if switch or self._held(self._low_since, t_s):
             # A switch starts the challenger at once (it leads, held); after a plain
@@ -299,6 +328,20 @@ def _best_by_key(candidates: Sequence[Candidate]) -> dict[str, tuple[float, int,
         previous = score
         best.setdefault(key, (float(score), int(clip), label))
     return best
+
+
+def _vote(candidates: Sequence[Candidate], best: dict[str, tuple[float, int, str | None]],
+          width: float) -> str:
+    """Key of the soft vote's winner (see :class:`Matcher`); ``candidates`` valid and non-empty."""
+    if width == 0.0:
+        return candidates[0][0]
+    top = candidates[0][3]
+    votes: dict[str, float] = {}
+    for key, _, _, score in candidates:
+        # score <= top, so every term is in (0, 1]: no overflow, and underflow to 0 is harmless.
+        votes[key] = votes.get(key, 0.0) + math.exp((score - top) / width)
+    # max() keeps the first of equal keys, and votes iterates in ranking order.
+    return max(votes, key=lambda k: (votes[k], best[k][0]))
 
 
 def candidates_from_top(clips: Sequence[int], scores: Sequence[float], clip_names: Sequence[str],

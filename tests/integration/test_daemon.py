@@ -186,6 +186,10 @@ def test_control_commands(daemon, demo_index):
     params = daemon.request("set_params", top_k=3, enter=0.6).result
     assert params["top_k"] == 3 and params["enter"] == 0.6
     assert daemon.request("get_params").result["top_k"] == 3
+    # Every match setting is a live parameter, the vote width included.
+    assert daemon.request("set_params", vote_width=0.0).result["vote_width"] == 0.0
+    assert daemon.request("set_params", vote_width=0.25).result["vote_width"] == 0.25
+    assert not daemon.request("set_params", vote_width=-1.0).ok
     bad = daemon.request("set_params", exit=0.9)
     assert not bad.ok and "exit" in bad.error
     assert not daemon.request("no_such_command").ok

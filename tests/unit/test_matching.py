@@ -1,8 +1,9 @@
-"""Hysteresis state machine: one occurrence, no flicker, spikes, switches, flush, ids, validation."""
+"""Hysteresis state machine: one occurrence, no flicker, spikes, switches, the vote, flush, ids, validation."""
 
 from __future__ import annotations
 
 import doctest
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -112,6 +113,73 @@ def test_clips_sharing_a_label_are_one_motion() -> None:
     assert events[1][0] == 9
 
 
+def ranked(*pairs: tuple[str, float]) -> list[tuple]:
+    """A ranking from (key, score) pairs, best first; clip ids 10, 11, ... in that order."""
+    return [(key, 10 + i, key, score) for i, (key, score) in enumerate(pairs)]
+
+
+def test_vote_starts_the_key_whose_clips_agree_over_a_lone_nearest_clip() -> None:
+    # bye's one clip is first (0.90), guide's two follow (0.89, 0.88). With w = 0.1 the
+    # votes are bye 1 and guide exp(-0.1) + exp(-0.2) = 0.905 + 0.819 = 1.724: guide leads
+    # and starts after the hold (step 3) with its own best score, 0.89. With w = 0 the first
+    # candidate leads, as before the vote: bye.
+    rankings = [ranked(("bye", 0.90), ("guide", 0.89), ("guide", 0.88))] * 4
+    events = run(Matcher(replace(PARAMS, vote_width=0.1)), rankings)
+    assert [(step, e.kind, e.key, e.clip, e.score) for step, e in events] == [(3, "start", "guide", 11, 0.89)]
+    events = run(Matcher(replace(PARAMS, vote_width=0.0)), rankings)
+    assert [(step, e.kind, e.key) for step, e in events] == [(3, "start", "bye")]
+
+
+def test_a_clip_well_ahead_still_leads_a_crowd_alone() -> None:
+    # guide 0.82 against four bow clips 0.18 to 0.28 below: with w = 0.1, bow gets
+    # exp(-1.8) + exp(-2.1) + exp(-2.7) + exp(-2.8) = 0.165 + 0.122 + 0.067 + 0.061 = 0.416 < 1.
+    rankings = [ranked(("guide", 0.82), ("bow", 0.64), ("bow", 0.61), ("bow", 0.55), ("bow", 0.54))] * 4
+    events = run(Matcher(replace(PARAMS, vote_width=0.1)), rankings)
+    assert [(e.kind, e.key) for _, e in events] == [("start", "guide")]
+    # A count vote (w = 1: bow 4 x ~0.8 against 1) would elect bow: the width is what keeps guide.
+    events = run(Matcher(replace(PARAMS, vote_width=1.0)), rankings)
+    assert [(e.kind, e.key) for _, e in events] == [("start", "bow")]
+
+
+def test_vote_switches_out_of_a_flicker_the_first_candidate_rule_never_resolves() -> None:
+    # walk starts at step 3. From step 4 the first place flickers between guide (A) and bye (B),
+    # both far above walk (0.5, still >= exit). First-candidate rule: the lead changes every
+    # step, so no switch timer ever holds and the wrong walk stays active.
+    # Vote, w = 0.1: A gives bye 2 exp(-0.1) = 1.810 > guide 1; B gives bye 1 + exp(-0.2) = 1.819
+    # > guide exp(-0.1) = 0.905. bye leads from step 4, walk 0.5 < 0.80 - 0.05, held at step 7
+    # (0.375 s): end walk, start bye with its best score at step 7 (a B ranking), 0.81.
+    a = ranked(("guide", 0.81), ("bye", 0.80), ("bye", 0.80), ("walk", 0.5))
+    b = ranked(("bye", 0.81), ("guide", 0.80), ("bye", 0.79), ("walk", 0.5))
+    rankings = [[walk(0.8)]] * 4 + [a, b] * 5
+    events = run(Matcher(replace(PARAMS, vote_width=0.0)), rankings)
+    assert [(step, e.kind, e.key) for step, e in events] == [(3, "start", "walk")]
+    events = run(Matcher(replace(PARAMS, vote_width=0.1)), rankings)
+    assert [(step, e.kind, e.key) for step, e in events] == [(3, "start", "walk"), (7, "end", "walk"),
+                                                               (7, "start", "bye")]
+    assert events[2][1].score == 0.81
+
+
+def test_vote_keeps_the_active_key_against_a_lone_clip_ahead() -> None:
+    # walk active; then kick's one clip at 0.80 above three walk clips (0.74, 0.74, 0.73).
+    # First-candidate rule: kick leads and walk 0.74 < 0.80 - 0.05 = 0.75, so it switches at
+    # step 7. Vote, w = 0.1: walk 2 exp(-0.6) + exp(-0.7) = 1.098 + 0.497 = 1.594 > kick 1,
+    # so walk still leads and nothing switches.
+    rankings = [[walk(0.8)]] * 4 + [ranked(("kick", 0.80), ("walk", 0.74), ("walk", 0.74), ("walk", 0.73))] * 6
+    events = run(Matcher(replace(PARAMS, vote_width=0.0)), rankings)
+    assert [(step, e.kind, e.key) for step, e in events] == [(3, "start", "walk"), (7, "end", "walk"),
+                                                               (7, "start", "kick")]
+    events = run(Matcher(replace(PARAMS, vote_width=0.1)), rankings)
+    assert [(step, e.kind, e.key) for step, e in events] == [(3, "start", "walk")]
+
+
+def test_vote_tie_goes_to_the_earlier_candidate() -> None:
+    # Two keys with one clip each at the same score: equal votes (1 and 1) and equal scores.
+    matcher = Matcher(replace(PARAMS, min_hold_s=0.0, vote_width=0.25))
+    assert [e.key for e in matcher.update(0.0, ranked(("run", 0.7), ("dash", 0.7)))] == ["run"]
+    matcher = Matcher(replace(PARAMS, min_hold_s=0.0, vote_width=0.25))
+    assert [e.key for e in matcher.update(0.0, ranked(("dash", 0.7), ("run", 0.7)))] == ["dash"]
+
+
 def test_flush_ends_an_active_match_and_idle_flush_is_empty() -> None:
     matcher = Matcher(PARAMS)
     run(matcher, [[walk(0.8)]] * 4)  # start at step 3 = 0.375 s
@@ -156,6 +224,8 @@ def test_numpy_scalars_are_accepted_and_events_hold_python_numbers() -> None:
         ({"min_hold_s": -1.0}, "match.min_hold_s"),
         ({"min_hold_s": float("nan")}, "match.min_hold_s"),
         ({"switch_margin": 2.0}, "match.switch_margin"),
+        ({"vote_width": -0.1}, "match.vote_width"),
+        ({"vote_width": float("inf")}, "match.vote_width"),
         ({"enter": "0.5"}, "match.enter"),
     ],
 )
