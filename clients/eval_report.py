@@ -17,6 +17,15 @@ import numpy as np
 
 __all__ = ["format_report", "write_plots", "write_json"]
 
+def _vocabularies(b: dict[str, Any]) -> str:
+    """The vocabularies a build setting fits, e.g. '200 words + limbs 200 x0.5 + root 32 x0.7'."""
+    text = f"{b['n_words']} words"
+    for name, shown in (("limb", "limbs"), ("root", "root")):
+        if b.get(f"{name}_words"):
+            text += f" + {shown} {b[f'{name}_words']} x{b.get(f'{name}_vocab_weight'):g}"
+    return text
+
+
 def format_report(result: dict[str, Any], n_confusions: int = 3) -> str:
     """The readable table of a :func:`run_eval` result (ends with a newline)."""
     vsm, dtw = result["vsm"], result.get("dtw")
@@ -26,7 +35,7 @@ def format_report(result: dict[str, Any], n_confusions: int = 3) -> str:
         f"motionwords eval: {result['dataset']}: {result['n_clips']} clips"
         f" ({len(result['failures'])} skipped), {result['protocol']}, {len(vsm['queries'])} queries in"
         f" {len(vsm['per_category_ap'])} categories with >= {result['min_per_category']} clips",
-        f"vsm: {b['n_words']} words, scaling {b['scaling']}, root_weight {b.get('root_weight')},"
+        f"vsm: {_vocabularies(b)}, scaling {b['scaling']}, root_weight {b.get('root_weight')},"
         f" soft_words {b.get('soft_words')},"
         f" stop_share {b['stop_share']},"
         f" documents = clips + {b['segment_window_s']} s segments every {b['segment_hop_s']} s",

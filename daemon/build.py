@@ -24,10 +24,17 @@ from typing import Any, Iterable, TextIO
 import numpy as np
 
 from motionwords.daemon.config import BuildConfig, config_to_dict
-from motionwords.daemon.engine.features import FEATURE_NAMES, column_weights, relational_features, resample
+from motionwords.daemon.engine.features import (
+    FEATURE_NAMES,
+    N_FEATURES,
+    N_POSE_FEATURES,
+    column_weights,
+    relational_features,
+    resample,
+)
 from motionwords.daemon.engine.index import MotionIndex, make_documents
 from motionwords.daemon.engine.store import save_index
-from motionwords.daemon.engine.vocabulary import Vocabulary
+from motionwords.daemon.engine.vocabularies import Block, VocabularySet, fit_vocabulary_set
 from motionwords.daemon.progress import Progress
 from motionwords.protocol import rigs
 from motionwords.protocol.bvh import find_bvh_files
@@ -42,6 +49,7 @@ __all__ = [
     "read_labels",
     "load_clips",
     "clip_features",
+    "vocabulary_blocks",
     "fit_engine",
     "word_counts",
     "build_index",
@@ -120,6 +128,7 @@ class BuildSummary:
     n_clips: int = 0
     n_frames: int = 0
     n_words: int = 0
+    vocabularies: str = ""
     n_stop_words: int = 0
     n_docs: int = 0
     n_cached: int = 0
@@ -130,7 +139,7 @@ class BuildSummary:
         stages = ", ".join(f"{k} {v:.2f}s" for k, v in self.seconds.items())
         lines = [
             f"clips {self.n_clips} (of {self.n_files} files; {self.n_cached} from cache), "
-            f"frames {self.n_frames}, words {self.n_words}, stop words {self.n_stop_words}, "
+            f"frames {self.n_frames}, words {self.n_words}{self.vocabularies}, stop words {self.n_stop_words}, "
             f"documents {self.n_docs}",
             f"time: {stages}",
         ]
@@ -337,46 +346,69 @@ def load_clips(
 
 # --------------------------------------------------------------------------- fit and save
 
-def fit_engine(clips: list[ClipData], config: BuildConfig) -> tuple[Vocabulary, MotionIndex, list[np.ndarray]]:
-    """Fit the vocabulary on all clips' frames and the index on their words.
+def vocabulary_blocks(config: BuildConfig) -> tuple[list[Block], list[int], list[np.ndarray]]:
+    """The vocabularies a build fits: blocks, word counts and column weights.
 
-    The vocabulary weighs the feature columns by ``features.column_weights(config.root_weight)``
-    (root motion against the limb features); with ``config.soft_words > 1`` the documents are
-    counted by soft assignment (``Vocabulary.transform_soft``), otherwise one word per frame.
+    Always the full vocabulary over all 41 columns (``n_words``, root columns weighted
+    ``root_weight``, block weight 1); then, unless their word count is 0, one over the 38
+    limb columns (pose and velocity, ``limb_words``, weight ``limb_vocab_weight``) and one
+    over the 3 root-motion columns (``root_words``, weight ``root_vocab_weight``).
+    """
+    n_limb = 2 * N_POSE_FEATURES
+    blocks = [Block("all", tuple(range(N_FEATURES)), 1.0)]
+    n_words, weights = [config.n_words], [column_weights(config.root_weight)]
+    if config.limb_words:
+        blocks.append(Block("limbs", tuple(range(n_limb)), config.limb_vocab_weight))
+        n_words.append(config.limb_words)
+        weights.append(np.ones(n_limb))
+    if config.root_words:
+        blocks.append(Block("root", tuple(range(n_limb, N_FEATURES)), config.root_vocab_weight))
+        n_words.append(config.root_words)
+        weights.append(np.ones(N_FEATURES - n_limb))
+    return blocks, n_words, weights
+
+
+def fit_engine(clips: list[ClipData], config: BuildConfig) -> tuple[VocabularySet, MotionIndex, list[np.ndarray]]:
+    """Fit the vocabularies on all clips' frames and the index on their words.
+
+    The vocabularies are :func:`vocabulary_blocks`'s; with one plain vocabulary and
+    ``config.soft_words == 1`` each frame counts one word, otherwise the documents count
+    every block's soft words (``VocabularySet.transform_soft``, ``soft_words`` per block).
 
     Returns
     -------
     vocabulary, index, clip_words
-        ``clip_words[i]`` is int32 (n_frames_i,), clip i's (hard) words.
+        ``clip_words[i]`` is int32 (n_frames_i,), clip i's hard words of the full vocabulary.
     """
     if not clips:
         raise MotionwordsError("no usable clips to build an index from")
     all_features = np.concatenate([c.features for c in clips])
-    vocabulary = Vocabulary(n_words=config.n_words, scaling=config.scaling, seed=config.seed,
-                            max_fit_frames=config.max_fit_frames,
-                            weights=column_weights(config.root_weight)).fit(all_features)
-    clip_words = [vocabulary.transform(c.features) for c in clips]
+    blocks, n_words, weights = vocabulary_blocks(config)
+    vocabulary = fit_vocabulary_set(all_features, blocks, n_words, column_weights=weights,
+                                    scaling=config.scaling, seed=config.seed,
+                                    max_fit_frames=config.max_fit_frames)
+    clip_words = [vocabulary.vocabularies[0].transform(c.features) for c in clips]
     documents = make_documents([len(w) for w in clip_words], config.rate_hz,
                                config.segment_window_s, config.segment_hop_s)
     index = MotionIndex(stop_share=config.stop_share)
-    if config.soft_words > 1:
+    if config.soft_words > 1 or not vocabulary.is_plain:
         soft = [vocabulary.transform_soft(c.features, config.soft_words, config.soft_width) for c in clips]
-        index.fit([w for w, _ in soft], config.n_words, documents, config.rate_hz,
+        index.fit([w for w, _ in soft], vocabulary.n_words, documents, config.rate_hz,
                   clip_weights=[q for _, q in soft])
     else:
         index.fit(clip_words, config.n_words, documents, config.rate_hz)
     return vocabulary, index, clip_words
 
 
-def word_counts(vocabulary: Vocabulary, features: np.ndarray, config: BuildConfig) -> np.ndarray:
+def word_counts(vocabulary: VocabularySet, features: np.ndarray, config: BuildConfig) -> np.ndarray:
     """A clip's word histogram, float64 (n_words,), assigned as the build did (hard or soft).
 
     Score it with ``index.score_counts`` (then ``index.hits_from_scores``), as every query does.
     """
-    if config.soft_words > 1:
+    if config.soft_words > 1 or not vocabulary.is_plain:
         words, weights = vocabulary.transform_soft(features, config.soft_words, config.soft_width)
         return np.bincount(words.ravel(), weights=weights.ravel(), minlength=vocabulary.n_words)
-    return np.bincount(vocabulary.transform(features), minlength=vocabulary.n_words).astype(np.float64)
+    return np.bincount(vocabulary.transform(features).ravel(), minlength=vocabulary.n_words).astype(np.float64)
 
 
 def build_index(
@@ -405,7 +437,9 @@ def build_index(
     t3 = time.perf_counter()
     summary.n_clips = len(clips)
     summary.n_frames = int(sum(c.n_frames for c in clips))
-    summary.n_words = config.n_words
+    summary.n_words = vocabulary.n_words
+    summary.vocabularies = " (" + " + ".join(
+        f"{b.name} {v.n_words}" for b, v in zip(vocabulary.blocks, vocabulary.vocabularies)) + ")"
     summary.n_stop_words = int(np.count_nonzero(index.stop_))
     summary.n_docs = int(index.n_docs_)
     summary.seconds = {"parse+features": t1 - t0, "vocabulary+index": t2 - t1, "save": t3 - t2}

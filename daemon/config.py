@@ -51,6 +51,10 @@ class BuildConfig:
     n_words: int = 200
     scaling: str = "zscore"
     root_weight: float = 4.0
+    limb_words: int = 200
+    limb_vocab_weight: float = 0.5
+    root_words: int = 32
+    root_vocab_weight: float = 0.7
     soft_words: int = 3
     soft_width: float = 1.5
     seed: int = 0
@@ -69,7 +73,16 @@ class BuildConfig:
         _check_range("build.n_words", self.n_words, 2, 65_536)
         _check_choice("build.scaling", self.scaling, SCALINGS)
         _check_range("build.root_weight", self.root_weight, 0.01, 100.0)
+        for key, words in (("build.limb_words", self.limb_words), ("build.root_words", self.root_words)):
+            if words != 0:  # 0 leaves that vocabulary out
+                _check_range(key, words, 2, 65_536)
+        _check_range("build.limb_vocab_weight", self.limb_vocab_weight, 0.01, 100.0)
+        _check_range("build.root_vocab_weight", self.root_vocab_weight, 0.01, 100.0)
         _check_range("build.soft_words", self.soft_words, 1, 16)
+        smallest = min(w for w in (self.n_words, self.limb_words, self.root_words) if w)
+        if self.soft_words > smallest:
+            raise ConfigError(f"must be <= the smallest vocabulary ({smallest} words); got {self.soft_words}",
+                              key="build.soft_words")
         _check_range("build.soft_width", self.soft_width, 0.01, 100.0)
         _check_range("build.max_fit_frames", self.max_fit_frames, 100, 100_000_000)
         _check_range("build.stop_share", self.stop_share, 0.0, 1.0, low_open=True)

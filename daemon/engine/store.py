@@ -1,14 +1,15 @@
 """Saving and loading one index directory: ``arrays.npz`` plus ``manifest.json``.
 
-An index directory holds the fitted :class:`~motionwords.daemon.engine.vocabulary.Vocabulary`
-and :class:`~motionwords.daemon.engine.index.MotionIndex` as plain numeric arrays in
+An index directory holds the fitted vocabularies (a
+:class:`~motionwords.daemon.engine.vocabularies.VocabularySet`) and the
+:class:`~motionwords.daemon.engine.index.MotionIndex` as plain numeric arrays in
 ``arrays.npz`` (``np.savez``, read back with ``allow_pickle=False``; no pickle, no
 object arrays) and everything else as JSON in ``manifest.json``: the format name
 and :data:`FORMAT_VERSION`, the tool version, every array's name, shape and dtype,
 the SHA-256 of ``arrays.npz``, the model parameters, and the caller's feature
 names, clip list and configuration. Saving is atomic and loading trusts nothing:
 any file it cannot fully validate raises :class:`IndexFormatError` naming it.
-Building the vocabulary and index lives in ``vocabulary.py`` and ``index.py``.
+Building the vocabulary and index lives in ``vocabularies.py`` and ``index.py``.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from motionwords.daemon.engine.index import MotionIndex
+from motionwords.daemon.engine.vocabularies import Block, VocabularySet
 from motionwords.daemon.engine.vocabulary import Vocabulary
 from motionwords.protocol.errors import IndexFormatError
 
@@ -36,13 +38,17 @@ __all__ = ["FORMAT_NAME", "FORMAT_VERSION", "ARRAYS_FILE", "MANIFEST_FILE", "Loa
 log = logging.getLogger(__name__)
 
 FORMAT_NAME = "motionwords-index"
-#: Bumped on any change to the arrays or manifest keys; loading refuses other versions.
-FORMAT_VERSION = 1
+#: Bumped on any change to the arrays or manifest keys. Version 2 added the vocabulary
+#: blocks (``vocabulary.blocks`` and ``vocabulary<b>_*`` arrays for blocks after the first).
+FORMAT_VERSION = 2
+#: Versions :func:`load_index` reads: a version 1 index is one vocabulary over every column.
+READABLE_VERSIONS = (1, 2)
 ARRAYS_FILE = "arrays.npz"
 MANIFEST_FILE = "manifest.json"
 
 #: Every array of the format: npz key -> (dtype, source attribute). Shapes are
-#: checked against the manifest and then for cross-consistency.
+#: checked against the manifest and then for cross-consistency. Blocks after the first
+#: add ``_VOCAB_ARRAYS`` under the prefix ``vocabulary<b>_`` (b = 1, 2, ...).
 _ARRAYS: dict[str, tuple[str, str]] = {
     "vocabulary_shift": ("float32", "shift_"),
     "vocabulary_scale": ("float32", "scale_"),
@@ -56,6 +62,16 @@ _ARRAYS: dict[str, tuple[str, str]] = {
     "index_doc_start_s": ("float32", "doc_start_s_"),
     "index_doc_end_s": ("float32", "doc_end_s_"),
 }
+_VOCAB_ARRAYS = {"shift": ("float32", "shift_"), "scale": ("float32", "scale_"),
+                 "centroids": ("float32", "centroids_")}
+
+
+def _array_specs(n_blocks: int) -> dict[str, tuple[str, str]]:
+    """npz key -> (dtype, attribute) for an index of ``n_blocks`` vocabularies."""
+    specs = dict(_ARRAYS)
+    for b in range(1, n_blocks):
+        specs.update({f"vocabulary{b}_{k}": v for k, v in _VOCAB_ARRAYS.items()})
+    return specs
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,7 +80,7 @@ class LoadedIndex:
 
     Attributes
     ----------
-    vocabulary : Vocabulary
+    vocabulary : VocabularySet
     index : MotionIndex
     feature_names : tuple of str, length n_features
         Feature order of the vocabulary's columns.
@@ -76,7 +92,7 @@ class LoadedIndex:
         The whole parsed manifest (tool version, ``extra``, ...).
     """
 
-    vocabulary: Vocabulary
+    vocabulary: VocabularySet
     index: MotionIndex
     feature_names: tuple[str, ...]
     clips: tuple[dict[str, Any], ...]
@@ -97,7 +113,7 @@ def tool_version() -> str:
 
 def save_index(
     path: str | os.PathLike[str],
-    vocabulary: Vocabulary,
+    vocabulary: VocabularySet | Vocabulary,
     index: MotionIndex,
     *,
     feature_names: list[str] | tuple[str, ...],
@@ -117,7 +133,8 @@ def save_index(
     ----------
     path : path-like
         The index directory.
-    vocabulary, index : fitted Vocabulary and MotionIndex, same ``n_words``.
+    vocabulary, index : fitted VocabularySet (or one Vocabulary over every feature) and
+        MotionIndex, same ``n_words``.
     feature_names : sequence of str, length n_features
     clips : sequence of dict, length n_clips
         JSON-able per-clip records.
@@ -139,6 +156,9 @@ def save_index(
     directory = Path(path)
     if not (vocabulary.is_fitted and index.is_fitted):
         raise ValueError("save_index needs a fitted Vocabulary and MotionIndex")
+    if isinstance(vocabulary, Vocabulary):
+        vocabulary = VocabularySet([vocabulary], [Block("all", tuple(range(vocabulary.n_features_in_)))],
+                                   vocabulary.n_features_in_)
     feature_names = list(feature_names)
     clips = list(clips)
     if not all(isinstance(n, str) for n in feature_names):
@@ -153,8 +173,11 @@ def save_index(
     if not isinstance(config, dict) or not (extra is None or isinstance(extra, dict)):
         raise ValueError("config (and extra, when given) must be dicts")
 
-    arrays = {key: getattr(vocabulary if key.startswith("vocabulary_") else index, attr)
-              for key, (_, attr) in _ARRAYS.items()}
+    arrays = {}
+    for key, (_, attr) in _array_specs(vocabulary.n_blocks).items():
+        block, _, _ = key.partition("_")
+        source = index if block == "index" else vocabulary.vocabularies[int(block[len("vocabulary"):] or 0)]
+        arrays[key] = getattr(source, attr)
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
     npz_bytes = buffer.getvalue()
@@ -166,9 +189,10 @@ def save_index(
         "arrays_sha256": hashlib.sha256(npz_bytes).hexdigest(),
         "arrays": {k: {"shape": list(a.shape), "dtype": str(a.dtype)} for k, a in arrays.items()},
         "vocabulary": {"n_words": int(vocabulary.n_words), "n_features": vocabulary.n_features_in_,
-                       "scaling": str(vocabulary.scaling), "seed": int(vocabulary.seed),
-                       "max_fit_frames": int(vocabulary.max_fit_frames),
-                       "n_init": int(vocabulary.n_init)},
+                       "blocks": [{"name": b.name, "columns": list(b.columns), "weight": float(b.weight),
+                                   "n_words": int(v.n_words), "scaling": str(v.scaling), "seed": int(v.seed),
+                                   "max_fit_frames": int(v.max_fit_frames), "n_init": int(v.n_init)}
+                                  for b, v in zip(vocabulary.blocks, vocabulary.vocabularies)]},
         "index": {"n_words": index.n_words, "n_docs": index.n_docs_, "n_clips": index.n_clips_,
                   "nnz": int(index.docs_.shape[0]), "n_stop_words": int(index.stop_.sum()),
                   "rate_hz": index.rate_hz_, "stop_share": float(index.stop_share),
@@ -239,25 +263,31 @@ def load_index(path: str | os.PathLike[str]) -> LoadedIndex:
     if digest != manifest.get("arrays_sha256"):
         raise fail(f"SHA-256 is {digest}, the manifest records {manifest.get('arrays_sha256')!r}; "
                    "the arrays file is corrupt or belongs to another manifest", arrays_path)
-    arrays = _read_arrays(npz_bytes, manifest, arrays_path, fail)
-
     vocab_meta = _section(manifest, "vocabulary", fail)
     index_meta = _section(manifest, "index", fail)
     feature_names = manifest.get("feature_names")
-    clips = manifest.get("clips")
-    config = manifest.get("config")
     if not (isinstance(feature_names, list) and all(isinstance(n, str) for n in feature_names)):
         raise fail("'feature_names' must be a list of strings")
+    blocks = _blocks(manifest, vocab_meta, len(feature_names), fail)
+    arrays = _read_arrays(npz_bytes, manifest, arrays_path, fail, _array_specs(len(blocks)))
+
+    clips = manifest.get("clips")
+    config = manifest.get("config")
     if not (isinstance(clips, list) and all(isinstance(c, dict) for c in clips)):
         raise fail("'clips' must be a list of objects")
     if not isinstance(config, dict):
         raise fail("'config' must be an object")
 
-    centroids = arrays["vocabulary_centroids"]
-    n_words = centroids.shape[0]
-    if centroids.shape[1] != len(feature_names):
-        raise fail(f"centroids have {centroids.shape[1]} features but {len(feature_names)} "
-                   "feature names are listed")
+    prefixes = ["vocabulary_"] + [f"vocabulary{b}_" for b in range(1, len(blocks))]
+    for (block, _), prefix in zip(blocks, prefixes):
+        shape = arrays[prefix + "centroids"].shape
+        width = shape[1] if len(shape) == 2 else None
+        if width != len(block.columns):
+            raise fail(f"{prefix}centroids have {width} features but block {block.name!r} lists "
+                       f"{len(block.columns)} columns")
+    n_words = sum(arrays[p + "centroids"].shape[0] for p in prefixes)
+    if vocab_meta.get("n_words") != n_words:
+        raise fail(f"vocabulary n_words={vocab_meta.get('n_words')!r} disagrees with the centroids ({n_words})")
     for key in ("index_idf", "index_stop"):
         if arrays[key].shape != (n_words,):
             raise fail(f"{key} has shape {arrays[key].shape}; the vocabulary has {n_words} words")
@@ -271,10 +301,10 @@ def load_index(path: str | os.PathLike[str]) -> LoadedIndex:
             raise fail(f"index {key}={index_meta.get(key)!r} disagrees with the arrays ({value})")
 
     try:
-        vocabulary = Vocabulary.from_arrays(
-            arrays["vocabulary_shift"], arrays["vocabulary_scale"], centroids,
-            **{k: vocab_meta.get(k) for k in ("n_words", "scaling", "seed", "max_fit_frames", "n_init")},
-        )
+        vocabulary = VocabularySet(
+            [Vocabulary.from_arrays(arrays[p + "shift"], arrays[p + "scale"], arrays[p + "centroids"], **params)
+             for (_, params), p in zip(blocks, prefixes)],
+            [b for b, _ in blocks], len(feature_names))
         index = MotionIndex.from_arrays(
             idf=arrays["index_idf"], stop=arrays["index_stop"], indptr=arrays["index_indptr"],
             docs=arrays["index_docs"], weights=arrays["index_weights"],
@@ -307,9 +337,10 @@ def _read_manifest(manifest_path: Path) -> dict[str, Any]:
         raise IndexFormatError(f"format is {manifest.get('format')!r}; expected {FORMAT_NAME!r}",
                                path=str(manifest_path))
     version = manifest.get("format_version")
-    if isinstance(version, bool) or version != FORMAT_VERSION:
-        raise IndexFormatError(f"format_version is {version!r}; this build reads only version "
-                               f"{FORMAT_VERSION} (rebuild the index)", path=str(manifest_path))
+    if isinstance(version, bool) or version not in READABLE_VERSIONS:
+        raise IndexFormatError(f"format_version is {version!r}; this build reads versions "
+                               f"{', '.join(map(str, READABLE_VERSIONS))} (rebuild the index)",
+                               path=str(manifest_path))
     if manifest.get("arrays_file") != ARRAYS_FILE:
         raise IndexFormatError(f"arrays_file is {manifest.get('arrays_file')!r}; expected {ARRAYS_FILE!r}",
                                path=str(manifest_path))
@@ -323,27 +354,55 @@ def _section(manifest: dict[str, Any], key: str, fail) -> dict[str, Any]:
     return value
 
 
-def _read_arrays(npz_bytes: bytes, manifest: dict[str, Any], arrays_path: Path, fail) -> dict[str, np.ndarray]:
-    """Load every array of the format from the (already hashed) npz bytes and check it."""
+_PARAMS = ("n_words", "scaling", "seed", "max_fit_frames", "n_init")
+
+
+def _blocks(manifest: dict[str, Any], vocab_meta: dict[str, Any], n_features: int,
+            fail) -> list[tuple[Block, dict[str, Any]]]:
+    """The vocabulary blocks with each one's Vocabulary parameters (version 1: one over every column)."""
+    if manifest.get("format_version") == 1:
+        return [(Block("all", tuple(range(n_features))), {k: vocab_meta.get(k) for k in _PARAMS})]
+    records = vocab_meta.get("blocks")
+    if not isinstance(records, list) or not records or not all(isinstance(r, dict) for r in records):
+        raise fail("'vocabulary.blocks' must be a non-empty list of objects")
+    out = []
+    for i, r in enumerate(records):
+        columns = r.get("columns")
+        try:
+            if not isinstance(columns, list):
+                raise ValueError(f"columns must be a list; got {columns!r}")
+            block = Block(r.get("name"), tuple(columns), r.get("weight"))
+        except (TypeError, ValueError) as exc:
+            raise fail(f"vocabulary.blocks[{i}]: {exc}") from exc
+        if block.columns[-1] >= n_features:
+            raise fail(f"vocabulary.blocks[{i}] reads column {block.columns[-1]}; "
+                       f"{n_features} feature names are listed")
+        out.append((block, {k: r.get(k) for k in _PARAMS}))
+    return out
+
+
+def _read_arrays(npz_bytes: bytes, manifest: dict[str, Any], arrays_path: Path, fail,
+                 specs: dict[str, tuple[str, str]]) -> dict[str, np.ndarray]:
+    """Load every array of ``specs`` from the (already hashed) npz bytes and check it."""
     records = manifest.get("arrays")
-    if not isinstance(records, dict) or set(records) != set(_ARRAYS):
-        raise fail(f"'arrays' must list exactly {sorted(_ARRAYS)}")
+    if not isinstance(records, dict) or set(records) != set(specs):
+        raise fail(f"'arrays' must list exactly {sorted(specs)}")
     arrays: dict[str, np.ndarray] = {}
     # numpy and zipfile raise many unrelated types on a damaged archive (BadZipFile,
     # ValueError for pickled objects, OSError/EOFError on truncation): translate them here.
     try:
         with np.load(io.BytesIO(npz_bytes), allow_pickle=False) as npz:
-            if set(npz.files) != set(_ARRAYS):
-                missing = sorted(set(_ARRAYS) - set(npz.files))
-                unexpected = sorted(set(npz.files) - set(_ARRAYS))
+            if set(npz.files) != set(specs):
+                missing = sorted(set(specs) - set(npz.files))
+                unexpected = sorted(set(npz.files) - set(specs))
                 raise fail(f"arrays missing {missing}, unexpected {unexpected}", arrays_path)
-            for key in _ARRAYS:
+            for key in specs:
                 arrays[key] = npz[key]
     except IndexFormatError:
         raise
     except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as exc:
         raise fail(f"cannot read the arrays: {exc}", arrays_path) from exc
-    for key, (dtype, _) in _ARRAYS.items():
+    for key, (dtype, _) in specs.items():
         a, record = arrays[key], records[key]
         if not isinstance(record, dict):
             raise fail(f"'arrays.{key}' must be an object")

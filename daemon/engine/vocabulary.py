@@ -293,11 +293,7 @@ class Vocabulary:
                 f"features have {x.shape[1]} columns; this vocabulary was fitted on "
                 f"{self.n_features_in_}"
             )
-        if (isinstance(n_nearest, bool) or not isinstance(n_nearest, (int, np.integer))
-                or not 1 <= n_nearest <= self.n_words):
-            raise ValueError(f"n_nearest must be an int in [1, n_words={self.n_words}]; got {n_nearest!r}")
-        if isinstance(width, bool) or not (np.isfinite(width) and width > 0):
-            raise ValueError(f"width must be finite and > 0; got {width!r}")
+        _check_soft(n_nearest, width, self.n_words, "n_words")
         return self._transform_soft(x, int(n_nearest), float(width))
 
     def _transform_soft(
@@ -436,6 +432,16 @@ class Vocabulary:
         else:
             tau = 1.0
         self._soft_tau = tau if tau > 0.0 else 1.0
+
+
+def _check_soft(n_nearest: object, width: object, max_nearest: int, what: str) -> None:
+    """Validate soft-assignment arguments: ``1 <= n_nearest <= max_nearest`` (``what`` names the bound)."""
+    if (isinstance(n_nearest, bool) or not isinstance(n_nearest, (int, np.integer))
+            or not 1 <= n_nearest <= max_nearest):
+        raise ValueError(f"n_nearest must be an int in [1, {max_nearest}] ({what}); got {n_nearest!r}")
+    if isinstance(width, bool) or not isinstance(width, (int, float, np.number)) or not (
+            np.isfinite(width) and width > 0):
+        raise ValueError(f"width must be finite and > 0; got {width!r}")
 
 
 def _as_features(features: ArrayLike, name: str, allow_empty: bool = False) -> NDArray[np.float64]:

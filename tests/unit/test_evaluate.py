@@ -223,11 +223,27 @@ def test_fit_engine_weighs_the_root_motion_columns(clips):
     from motionwords.daemon.engine.vocabulary import MIN_STD
 
     vocabulary, index, words = fit_engine(clips, BuildConfig(n_words=12, max_fit_frames=1000,
-                                                                root_weight=4.0))
+                                                                root_weight=4.0, limb_words=10, root_words=4))
     std = np.maximum(np.concatenate([c.features for c in clips]).astype(np.float64).std(axis=0), MIN_STD)
-    np.testing.assert_allclose(vocabulary.scale_[:38], std[:38], rtol=1e-5)
-    np.testing.assert_allclose(vocabulary.scale_[38:], std[38:] / 4.0, rtol=1e-5)
+    full, limbs, root = vocabulary.vocabularies
+    np.testing.assert_allclose(full.scale_[:38], std[:38], rtol=1e-5)
+    np.testing.assert_allclose(full.scale_[38:], std[38:] / 4.0, rtol=1e-5)
+    # The extra vocabularies read their own columns, unweighted.
+    np.testing.assert_allclose(limbs.scale_, std[:38], rtol=1e-5)
+    np.testing.assert_allclose(root.scale_, std[38:], rtol=1e-5)
+    assert [(b.name, b.columns[0], b.columns[-1], b.weight) for b in vocabulary.blocks] == [
+        ("all", 0, 40, 1.0), ("limbs", 0, 37, 0.5), ("root", 38, 40, 0.7)]
+    assert index.n_words == vocabulary.n_words == 12 + 10 + 4
     assert index.n_clips_ == len(clips) and [w.shape[0] for w in words] == [c.features.shape[0] for c in clips]
+
+
+def test_extra_vocabularies_can_be_left_out(clips):
+    vocabulary, index, _ = fit_engine(clips, BuildConfig(n_words=12, max_fit_frames=1000, limb_words=0,
+                                                          root_words=0, soft_words=1))
+    assert vocabulary.is_plain and index.n_words == 12
+    vocabulary, index, _ = fit_engine(clips, BuildConfig(n_words=12, max_fit_frames=1000, limb_words=0,
+                                                          root_words=4, soft_words=1))
+    assert [b.name for b in vocabulary.blocks] == ["all", "root"] and index.n_words == 16
 
 
 def test_metric_docstring_examples_hold():
@@ -243,10 +259,11 @@ def test_soft_assignment_evaluates_and_separates_categories(clips, vsm_loo):
     # The toy's 12 poses are random points in 41-D, all about equally far apart, so a
     # frame's 2nd and 3rd words belong to any category: wide soft weights blur the
     # categories (real poses are not like that), narrow ones keep them apart.
+    single = {"limb_words": 0, "root_words": 0}  # the soft width of one vocabulary is under test
     narrow = evaluate_vsm(clips, BuildConfig(n_words=12, max_fit_frames=1000, soft_words=3,
-                                             soft_width=0.2))
+                                             soft_width=0.2, **single))
     wide = evaluate_vsm(clips, BuildConfig(n_words=12, max_fit_frames=1000, soft_words=3,
-                                           soft_width=5.0))
+                                           soft_width=5.0, **single))
     assert narrow["settings"]["soft_words"] == 3
     assert narrow["map"] > 0.95 and narrow["p_at_10"] == pytest.approx(0.3)
     assert wide["chance"] < wide["map"] < narrow["map"]

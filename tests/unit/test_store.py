@@ -75,21 +75,22 @@ def _refused(directory: Path, match: str, file: str) -> IndexFormatError:
 def test_round_trip_arrays_hits_and_metadata(saved: Path, model) -> None:
     vocab, index, clip_words = model
     loaded = load_index(saved)
+    assert loaded.vocabulary.n_blocks == 1 and loaded.vocabulary.is_plain
     for name in ("shift_", "scale_", "centroids_"):
-        np.testing.assert_array_equal(getattr(loaded.vocabulary, name), getattr(vocab, name))
+        np.testing.assert_array_equal(getattr(loaded.vocabulary.vocabularies[0], name), getattr(vocab, name))
     for name in ("idf_", "stop_", "indptr_", "docs_", "weights_", "doc_clip_", "doc_start_s_", "doc_end_s_"):
         a, b = getattr(loaded.index, name), getattr(index, name)
         assert a.dtype == b.dtype, name
         np.testing.assert_array_equal(a, b)
     assert (loaded.index.n_clips_, loaded.index.n_docs_, loaded.index.rate_hz_) == (5, index.n_docs_, 30.0)
-    assert loaded.index.stop_share == 0.8 and loaded.vocabulary.scaling == "zscore"
+    assert loaded.index.stop_share == 0.8 and loaded.vocabulary.vocabularies[0].scaling == "zscore"
     for words in clip_words:
         assert loaded.index.query(words[:10], top_k=None) == index.query(words[:10], top_k=None)
     assert loaded.feature_names == tuple(FEATURE_NAMES)
     assert loaded.clips == tuple(_clips(5))
     assert loaded.config == {"vocabulary": {"n_words": 8}}
     m = loaded.manifest
-    assert m["format"] == "motionwords-index" and m["format_version"] == FORMAT_VERSION == 1
+    assert m["format"] == "motionwords-index" and m["format_version"] == FORMAT_VERSION == 2
     assert m["extra"] == {"note": "test"} and isinstance(m["tool_version"], str)
     assert m["arrays_sha256"] == hashlib.sha256((saved / "arrays.npz").read_bytes()).hexdigest()
     assert m["arrays"]["index_weights"] == {"shape": [int(index.docs_.shape[0])], "dtype": "float32"}
@@ -170,7 +171,7 @@ def test_flipped_byte_sha_mismatch(saved: Path) -> None:
     _refused(saved, "SHA-256", "arrays.npz")
 
 
-@pytest.mark.parametrize("version", [2, 0, "1", True, None])
+@pytest.mark.parametrize("version", [3, 0, "1", True, None])
 def test_other_format_version_refused(saved: Path, version) -> None:
     _rewrite(saved, manifest=lambda m: m.update(format_version=version))
     _refused(saved, "format_version", "manifest.json")
@@ -262,7 +263,7 @@ def test_non_finite_weights(saved: Path) -> None:
 
 def test_feature_names_disagree_with_centroids(saved: Path) -> None:
     _rewrite(saved, manifest=lambda m: m["feature_names"].pop())
-    _refused(saved, "6 features but 5 feature names", "manifest.json")
+    _refused(saved, "reads column 5; 5 feature names", "manifest.json")
 
 
 def test_clip_records_disagree_with_n_clips(saved: Path) -> None:
@@ -281,9 +282,68 @@ def test_malformed_manifest_sections(saved: Path, key: str, value, match: str) -
 
 
 @pytest.mark.parametrize("section, key, value", [
-    ("vocabulary", "scaling", "minmax"), ("vocabulary", "n_words", 9), ("vocabulary", "seed", None),
+    ("block", "scaling", "minmax"), ("block", "n_words", 9), ("block", "seed", None),
     ("index", "rate_hz", None), ("index", "stop_share", 2.0), ("index", "idf", "smooth"),
 ])
 def test_bad_model_parameters(saved: Path, section: str, key: str, value) -> None:
-    _rewrite(saved, manifest=lambda m: m[section].update({key: value}))
+    def edit(m):
+        (m["vocabulary"]["blocks"][0] if section == "block" else m[section]).update({key: value})
+    _rewrite(saved, manifest=edit)
     _refused(saved, "inconsistent index", "manifest.json")
+
+
+def test_vocabulary_word_count_must_match_the_centroids(saved: Path) -> None:
+    _rewrite(saved, manifest=lambda m: m["vocabulary"].update(n_words=9))
+    _refused(saved, "n_words=9 disagrees with the centroids", "manifest.json")
+
+
+@pytest.mark.parametrize("block, match", [
+    ({"columns": [0, 9]}, "reads column 9"), ({"columns": [2, 1]}, "ascending"),
+    ({"columns": "0-5"}, "columns must be a list"), ({"weight": -1.0}, "weight must be finite and > 0"),
+    ({"weight": True}, "weight must be finite and > 0"), ({"name": ""}, "non-empty name"),
+    ({"columns": [0, 1, 2]}, "block 'all' lists 3 columns"),
+])
+def test_bad_vocabulary_blocks(saved: Path, block: dict, match: str) -> None:
+    _rewrite(saved, manifest=lambda m: m["vocabulary"]["blocks"][0].update(block))
+    _refused(saved, match, "manifest.json")
+
+
+def test_version_1_index_still_loads_as_one_vocabulary(saved: Path, model) -> None:
+    # A version 1 manifest had the Vocabulary parameters at the top of "vocabulary" and no blocks.
+    def to_v1(m):
+        block = m["vocabulary"].pop("blocks")[0]
+        m["vocabulary"].update({k: block[k] for k in ("scaling", "seed", "max_fit_frames", "n_init")})
+        m["format_version"] = 1
+    _rewrite(saved, manifest=to_v1)
+    loaded = load_index(saved)
+    vocab, index, clip_words = model
+    assert loaded.vocabulary.is_plain and loaded.vocabulary.n_words == 8
+    np.testing.assert_array_equal(loaded.vocabulary.transform(np.ones((2, N_FEATURES)))[:, 0],
+                                  vocab.transform(np.ones((2, N_FEATURES))))
+
+
+def test_several_vocabularies_round_trip(tmp_path: Path, model) -> None:
+    from motionwords.daemon.engine.vocabularies import Block, fit_vocabulary_set
+
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(120, N_FEATURES))
+    blocks = [Block("all", tuple(range(N_FEATURES))), Block("head", (0, 1, 2), 0.5), Block("tail", (4, 5), 2.0)]
+    vset = fit_vocabulary_set(x, blocks, [8, 5, 4], seed=0)
+    words, weights = vset.transform_soft(x, 2)
+    docs = make_documents([60, 60], rate_hz=30.0, segment_window_s=None, segment_hop_s=1.0)
+    index = MotionIndex(stop_share=0.9).fit([words[:60], words[60:]], vset.n_words, docs, 30.0,
+                                            clip_weights=[weights[:60], weights[60:]])
+    path = save_index(tmp_path / "multi", vset, index, feature_names=FEATURE_NAMES, clips=_clips(2), config={})
+    loaded = load_index(path)
+    assert [b.name for b in loaded.vocabulary.blocks] == ["all", "head", "tail"]
+    assert [b.weight for b in loaded.vocabulary.blocks] == [1.0, 0.5, 2.0]
+    assert loaded.vocabulary.n_words == 17 and not loaded.vocabulary.is_plain
+    w2, q2 = loaded.vocabulary.transform_soft(x, 2)
+    np.testing.assert_array_equal(w2, words)
+    np.testing.assert_array_equal(q2, weights)
+    with np.load(path / "arrays.npz", allow_pickle=False) as npz:
+        assert {"vocabulary1_centroids", "vocabulary2_shift"} <= set(npz.files)
+    # One block's arrays missing: refused, naming what is missing.
+    _rewrite(path, arrays=lambda a: a.pop("vocabulary2_scale"),
+             manifest=lambda m: m["arrays"].pop("vocabulary2_scale"))
+    _refused(path, "must list exactly", "manifest.json")
