@@ -1,7 +1,7 @@
 """``motionwords tag``: replay recordings and write a tag timeline, one row per detected occurrence.
 
 Two modes with one result. By default the recording's frames go, in process, through the very
-same :class:`~motionwords.daemon.streams.StreamTable` the daemon runs (no sockets, as fast as
+same :class:`~motionwords.daemon.stream_table.StreamTable` the daemon runs (no sockets, as fast as
 the machine allows). With ``--daemon`` they are replayed to a running daemon over ZeroMQ and its
 ``event/<stream>`` messages are collected. Either way a timeline row is a start event and its end:
 ``recording, start_s, end_s, label, clip, peak_score``. Event times are decision times, so each
@@ -75,7 +75,7 @@ def stream_in_process(source: Source, engine, config) -> tuple[list[Rank], list[
     Returns every ranking and event the stream produced, the end events of its final reset
     included. Parameters as in :func:`tag_in_process`.
     """
-    from motionwords.daemon.streams import StreamTable
+    from motionwords.daemon.stream_table import StreamTable
 
     table = StreamTable(engine, config)
     ranks: list[Rank] = []

@@ -24,6 +24,7 @@ from typing import Any, Iterable, TextIO
 import numpy as np
 
 from motionwords.daemon.config import BuildConfig, config_to_dict
+from motionwords.daemon.engine.documents import make_documents
 from motionwords.daemon.engine.features import (
     FEATURE_NAMES,
     N_FEATURES,
@@ -32,7 +33,7 @@ from motionwords.daemon.engine.features import (
     relational_features,
     resample,
 )
-from motionwords.daemon.engine.index import MotionIndex, make_documents
+from motionwords.daemon.engine.index import MotionIndex
 from motionwords.daemon.engine.store import save_index
 from motionwords.daemon.engine.vocabularies import Block, VocabularySet, fit_vocabulary_set
 from motionwords.daemon.progress import Progress

@@ -27,7 +27,8 @@ from typing import Any
 import zmq
 
 from motionwords.daemon.config import Config, is_loopback_endpoint
-from motionwords.daemon.streams import Engine, LiveParams, Outputs, StreamTable
+from motionwords.daemon.stream_table import StreamTable
+from motionwords.daemon.streams import Engine, LiveParams, Outputs
 from motionwords.protocol import osc, wire
 from motionwords.protocol.errors import MotionwordsError, ProtocolError
 from motionwords.protocol.messages import ControlReply, ControlRequest, Frame, Status

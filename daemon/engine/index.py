@@ -1,11 +1,12 @@
 """The TF-IDF inverted index over motion-word documents, its stop list and its queries.
 
-Documents are whole clips and overlapping fixed-length segments of clips
-(:func:`make_documents`); :class:`MotionIndex` counts each document's motion words,
-weights them by TF-IDF, keeps the L2-normalised weights as postings grouped by word
-(CSR arrays) and scores a query histogram against every document by cosine
-similarity, touching only the postings of the query's words (Zhang 2008). Turning
-frames into words lives in ``vocabulary.py``, the live sliding-window scorer in
+Documents are whole clips and overlapping fixed-length segments of clips;
+:class:`MotionIndex` counts each document's motion words, weights them by TF-IDF,
+keeps the L2-normalised weights as postings grouped by word (CSR arrays) and scores a
+query histogram against every document by cosine similarity, touching only the
+postings of the query's words (Zhang 2008). Cutting clips into documents lives in
+``documents.py`` (:func:`~motionwords.daemon.engine.documents.make_documents`), turning
+frames into words in ``vocabulary.py``, the live sliding-window scorer in
 ``scoring.py``/``window.py`` and saving an index in ``store.py``.
 
 References
@@ -23,36 +24,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["DocumentTable", "Hit", "MotionIndex", "make_documents", "IDF_VARIANTS"]
+from motionwords.daemon.engine.documents import DocumentTable, _check_positive
+
+__all__ = ["Hit", "MotionIndex", "IDF_VARIANTS"]
 
 log = logging.getLogger(__name__)
 
 #: Accepted values of ``MotionIndex(idf=...)``.
 IDF_VARIANTS: tuple[str, ...] = ("log",)
-
-
-@dataclass(frozen=True, slots=True, eq=False)
-class DocumentTable:
-    """The documents of an index: frame ranges of clips (arrays read-only).
-
-    Attributes
-    ----------
-    doc_clip : int32 (n_docs,)
-        Clip of each document. Documents ``0 .. n_clips-1`` are the whole clips,
-        in clip order; segments follow.
-    doc_start : int32 (n_docs,)
-        First frame of each document within its clip (analysis rate).
-    doc_end : int32 (n_docs,)
-        One past the last frame (exclusive).
-    """
-
-    doc_clip: NDArray[np.int32]
-    doc_start: NDArray[np.int32]
-    doc_end: NDArray[np.int32]
-
-    @property
-    def n_docs(self) -> int:
-        return int(self.doc_clip.shape[0])
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,77 +55,6 @@ class Hit:
     start_s: float
     end_s: float
     doc: int
-
-
-def make_documents(
-    clip_lengths: Sequence[int],
-    rate_hz: float,
-    segment_window_s: float | None,
-    segment_hop_s: float,
-) -> DocumentTable:
-    """List the documents of an index: every whole clip, then every clip's segments.
-
-    Parameters
-    ----------
-    clip_lengths : sequence of int, length n_clips
-        Frames of each clip at the analysis rate, each >= 1.
-    rate_hz : float
-        Analysis frame rate, > 0.
-    segment_window_s : float or None
-        Segment length, seconds (rounded to whole frames, at least one). ``None``
-        lists whole clips only.
-    segment_hop_s : float
-        Step between segment starts, seconds (rounded, at least one frame).
-
-    Returns
-    -------
-    DocumentTable
-        Documents ``0 .. n_clips-1`` are the whole clips. Then, clip by clip, a
-        clip longer than the window gets segments of exactly ``window`` frames
-        starting every ``hop`` frames; when the last of them stops short of the
-        clip end another is added flush with the end, so the tail is covered. A
-        clip no longer than the window has no segments (the whole clip stands in).
-
-    Examples
-    --------
-    >>> table = make_documents([11, 3], rate_hz=1.0, segment_window_s=4, segment_hop_s=3)
-    >>> table.doc_clip.tolist(), table.doc_start.tolist(), table.doc_end.tolist()
-    ([0, 1, 0, 0, 0, 0], [0, 0, 0, 3, 6, 7], [11, 3, 4, 7, 10, 11])
-    """
-    lengths = np.asarray(clip_lengths)
-    if lengths.ndim != 1 or lengths.dtype.kind not in "iu" or lengths.shape[0] < 1:
-        raise ValueError(
-            f"clip_lengths must be a non-empty sequence of ints; got {lengths.dtype} {lengths.shape}"
-        )
-    if (lengths < 1).any():
-        bad = int(np.flatnonzero(lengths < 1)[0])
-        raise ValueError(f"clip_lengths[{bad}] = {lengths[bad]}; every clip needs at least one frame")
-    _check_positive("rate_hz", rate_hz)
-    lengths = lengths.astype(np.int64)
-    n_clips = lengths.shape[0]
-    clip = [np.arange(n_clips)]
-    start = [np.zeros(n_clips, dtype=np.int64)]
-    end = [lengths]
-    if segment_window_s is not None:
-        _check_positive("segment_window_s", segment_window_s)
-        _check_positive("segment_hop_s", segment_hop_s)
-        window = max(1, round(segment_window_s * rate_hz))
-        hop = max(1, round(segment_hop_s * rate_hz))
-        for c in np.flatnonzero(lengths > window):
-            starts = np.arange(0, lengths[c] - window + 1, hop)
-            if starts[-1] + window < lengths[c]:
-                starts = np.append(starts, lengths[c] - window)
-            clip.append(np.full(starts.shape[0], c))
-            start.append(starts)
-            end.append(starts + window)
-    table = DocumentTable(
-        doc_clip=np.concatenate(clip).astype(np.int32),
-        doc_start=np.concatenate(start).astype(np.int32),
-        doc_end=np.concatenate(end).astype(np.int32),
-    )
-    for a in (table.doc_clip, table.doc_start, table.doc_end):
-        a.flags.writeable = False
-    return table
 
 
 class MotionIndex:
@@ -598,13 +506,6 @@ def _concat_weights(clip_weights: Sequence[ArrayLike], shape: tuple[int, ...]) -
     if not (np.isfinite(w).all() and (w >= 0).all()):
         raise ValueError("clip_weights must be finite and >= 0")
     return w
-
-
-def _check_positive(name: str, value: object) -> None:
-    """Raise ValueError unless ``value`` is a finite real number > 0."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-            or not (np.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a finite number > 0; got {value!r}")
 
 
 def _ranges(starts: NDArray[np.integer], lengths: NDArray[np.integer]) -> NDArray[np.int64]:

@@ -346,7 +346,7 @@ def _vote(candidates: Sequence[Candidate], best: dict[str, tuple[float, int, str
 
 def candidates_from_top(clips: Sequence[int], scores: Sequence[float], clip_names: Sequence[str],
                         clip_labels: Sequence[str | None]) -> list[Candidate]:
-    """Turn a ranking (e.g. ``scoring.TopK``'s clips and scores) into matcher candidates.
+    """Turn a ranking (e.g. ``scoring_tables.TopK``'s clips and scores) into matcher candidates.
 
     The key is the clip's label when it has one, else its name, so clips sharing a
     label are one motion to the :class:`Matcher`.

@@ -7,7 +7,7 @@ time) before features are computed, so that velocities and motion words mean the
 thing at every source rate. A grid point depends only on the two samples bracketing it
 (the last before it and the first at or after it), and the form ``(1 - w) p_a + w p_b``
 is exact at both ends, which is what lets
-:class:`motionwords.daemon.engine.features.StreamFeaturizer` reproduce the offline grid
+:class:`motionwords.daemon.engine.stream_features.StreamFeaturizer` reproduce the offline grid
 bit for bit from chunks. Features themselves live in
 ``features.py``; nothing here knows about joints or skeletons.
 """

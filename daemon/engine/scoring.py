@@ -1,28 +1,24 @@
-"""Live scoring: the index tables a stream is scored against and the incremental cosine.
+"""Live scoring: the incremental cosine of a stream's word histogram with every document.
 
-:class:`ScoringTables` holds the index arrays scoring needs, validated once and shared by
-all streams; :class:`IncrementalScorer` keeps one (optionally soft-weighted) word
-histogram's cosine with every document up to date one word at a time (Zhang 2008's
-tf-idf vector-space model, see its docstring for the exact formula) and ranks clips as a
-:class:`TopK`. Which words enter
-and leave a stream's window, and when a ranking is due, live in ``window.py``; building
-the index and the stop list in ``index.py``, persistence in ``store.py``, match events in
-``matching.py``.
+:class:`IncrementalScorer` keeps one (optionally soft-weighted) word histogram's cosine with
+every document up to date one word at a time (Zhang 2008's tf-idf vector-space model, see its
+docstring for the exact formula) and ranks clips as a ``TopK``. The tables it reads
+(``ScoringTables``) and the per-clip best and top-K over document scores live in
+``scoring_tables.py``; which words enter and leave a window, and when a ranking is due, in
+``window.py``; the index in ``index.py``, persistence in ``store.py``, events in ``matching.py``.
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from motionwords.protocol.errors import IndexFormatError
+from motionwords.daemon.engine.scoring_tables import ScoringTables, TopK, _clip_best, _top_k
 
-__all__ = ["ScoringTables", "TopK", "IncrementalScorer"]
+__all__ = ["IncrementalScorer"]
 
 log = logging.getLogger(__name__)
 
@@ -38,162 +34,6 @@ _SMALL = 4
 #: Weight a soft removal may exceed the histogram by before it is refused: the summed
 #: float weights drift by ~1e-16 per update, far below this, far above nothing.
 _WEIGHT_SLACK = 1e-6
-
-
-@dataclass(frozen=True, eq=False)
-class ScoringTables:
-    """The index arrays live scoring needs, validated once and shared by every stream.
-
-    Parameters
-    ----------
-    idf : float64 (n_words,)
-        Inverse document frequency of each word, >= 0.
-    stop : bool (n_words,)
-        Stop words: left out of ``sq_norm`` and without postings.
-    indptr : int64 (n_words + 1,)
-        CSR by word: postings of word ``w`` are ``docs[indptr[w]:indptr[w + 1]]``.
-    docs : int32 (nnz,)
-        Document of each posting, unique within a word.
-    weights : float32 (nnz,)
-        The document's L2-normalised tf-idf component for the posting's word.
-    doc_clip : int32 (n_docs,)
-        Clip each document was cut from, in ``[0, n_clips)``.
-    n_clips : int
-        Number of clips (clips without documents score 0).
-    doc_start_s, doc_end_s : float32 (n_docs,) or None
-        Span of each document in its clip, seconds; carried for callers, unused here.
-
-    Raises
-    ------
-    IndexFormatError
-        If shapes, ranges or the CSR structure disagree.
-    """
-
-    idf: NDArray[np.float64]
-    stop: NDArray[np.bool_]
-    indptr: NDArray[np.int64]
-    docs: NDArray[np.int32]
-    weights: NDArray[np.float32]
-    doc_clip: NDArray[np.int32]
-    n_clips: int
-    doc_start_s: NDArray[np.float32] | None = None
-    doc_end_s: NDArray[np.float32] | None = None
-    # Derived once, shared by every scorer built on these tables.
-    n_words: int = field(init=False)
-    n_docs: int = field(init=False)
-    values: NDArray[np.float64] = field(init=False, repr=False)  # idf_w * W_dw per posting
-    sq_coef: NDArray[np.float64] = field(init=False, repr=False)  # idf_w^2, 0 for stop words
-    posting_word: NDArray[np.intp] = field(init=False, repr=False)
-    word_docs: tuple[NDArray[np.intp], ...] = field(init=False, repr=False)
-    word_values: tuple[NDArray[np.float64], ...] = field(init=False, repr=False)
-    clip_order: NDArray[np.intp] | None = field(init=False, repr=False)
-    clip_starts: NDArray[np.intp] = field(init=False, repr=False)
-    clip_filled: NDArray[np.intp] = field(init=False, repr=False)
-    clip_run: NDArray[np.intp] = field(init=False, repr=False)  # run index of each sorted doc
-
-    def __post_init__(self) -> None:
-        put = object.__setattr__
-        arrays = {
-            "idf": np.asarray(self.idf, dtype=np.float64),
-            "stop": np.asarray(self.stop, dtype=np.bool_),
-            "indptr": np.asarray(self.indptr, dtype=np.int64),
-            "docs": np.asarray(self.docs, dtype=np.int32),
-            "weights": np.asarray(self.weights, dtype=np.float32),
-            "doc_clip": np.asarray(self.doc_clip, dtype=np.int32),
-        }
-        for name in ("doc_start_s", "doc_end_s"):
-            if getattr(self, name) is not None:
-                arrays[name] = np.asarray(getattr(self, name), dtype=np.float32)
-        for name, arr in arrays.items():
-            if arr.ndim != 1:
-                raise IndexFormatError(f"scoring table '{name}' must be 1-D; got shape {arr.shape}")
-            arr = arr.copy()
-            arr.flags.writeable = False
-            put(self, name, arr)
-        put(self, "n_clips", int(self.n_clips))
-        self._validate()
-        n_words = self.idf.size
-        put(self, "n_words", n_words)
-        put(self, "n_docs", self.doc_clip.size)
-        posting_word = np.repeat(np.arange(n_words), np.diff(self.indptr))
-        put(self, "posting_word", posting_word)
-        put(self, "values", self.idf[posting_word] * self.weights)
-        put(self, "sq_coef", np.where(self.stop, 0.0, self.idf**2))
-        bounds = self.indptr.tolist()
-        docs_intp = self.docs.astype(np.intp)
-        put(self, "word_docs", tuple(docs_intp[a:b] for a, b in zip(bounds[:-1], bounds[1:])))
-        put(self, "word_values", tuple(self.values[a:b] for a, b in zip(bounds[:-1], bounds[1:])))
-        # Documents grouped by clip so np.maximum.reduceat gives each clip's best;
-        # the gather is skipped when the index already stores docs clip by clip.
-        sorted_already = bool(np.all(np.diff(self.doc_clip) >= 0))
-        order = None if sorted_already else np.argsort(self.doc_clip, kind="stable")
-        clips_sorted = self.doc_clip if order is None else self.doc_clip[order]
-        filled = np.unique(clips_sorted).astype(np.intp)
-        put(self, "clip_order", order)
-        put(self, "clip_starts", np.searchsorted(clips_sorted, filled).astype(np.intp))
-        put(self, "clip_filled", filled)
-        starts = self.clip_starts
-        put(self, "clip_run", np.repeat(np.arange(starts.size), np.diff(np.append(starts, clips_sorted.size))))
-
-    def _validate(self) -> None:
-        n_words, nnz, n_docs = self.idf.size, self.docs.size, self.doc_clip.size
-        if self.stop.size != n_words or self.indptr.size != n_words + 1:
-            raise IndexFormatError(
-                f"scoring tables disagree on n_words: idf has {n_words}, stop {self.stop.size}, "
-                f"indptr {self.indptr.size} (must be n_words + 1)"
-            )
-        if not np.all(np.isfinite(self.idf)) or np.any(self.idf < 0):
-            raise IndexFormatError("scoring table 'idf' must be finite and >= 0")
-        if self.indptr[0] != 0 or self.indptr[-1] != nnz or np.any(np.diff(self.indptr) < 0):
-            raise IndexFormatError(
-                f"scoring table 'indptr' must rise from 0 to nnz={nnz}; "
-                f"got {self.indptr[0]}..{self.indptr[-1]}"
-            )
-        if self.weights.size != nnz or not np.all(np.isfinite(self.weights)):
-            raise IndexFormatError(f"scoring table 'weights' must be {nnz} finite values; got {self.weights.size}")
-        if nnz and (self.docs.min() < 0 or self.docs.max() >= n_docs):
-            raise IndexFormatError(f"scoring table 'docs' must lie in [0, {n_docs}); "
-                                   f"got {self.docs.min()}..{self.docs.max()}")
-        if self.n_clips < 0 or (n_docs and (self.doc_clip.min() < 0 or self.doc_clip.max() >= self.n_clips)):
-            raise IndexFormatError(f"scoring table 'doc_clip' must lie in [0, n_clips={self.n_clips}); "
-                                   f"got {self.doc_clip.min()}..{self.doc_clip.max()}")
-        if np.any(np.diff(self.indptr)[self.stop] > 0):
-            raise IndexFormatError("stop words must have no postings (they are left out of the query norm)")
-        word = np.repeat(np.arange(n_words), np.diff(self.indptr))
-        key = np.sort(word.astype(np.int64) * max(n_docs, 1) + self.docs)
-        if np.any(key[1:] == key[:-1]):
-            raise IndexFormatError("a document appears twice in one word's postings")
-        for name in ("doc_start_s", "doc_end_s"):
-            arr = getattr(self, name)
-            if arr is not None and arr.size != n_docs:
-                raise IndexFormatError(f"scoring table '{name}' has {arr.size} entries; n_docs is {n_docs}")
-
-    @classmethod
-    def from_index(cls, index: Any) -> ScoringTables:
-        """Read the learned arrays (``idf_``, ``stop_``, ``indptr_``, ...) of a fitted ``MotionIndex``."""
-        return cls(
-            idf=index.idf_,
-            stop=index.stop_,
-            indptr=index.indptr_,
-            docs=index.docs_,
-            weights=index.weights_,
-            doc_clip=index.doc_clip_,
-            n_clips=index.n_clips_,
-            doc_start_s=index.doc_start_s_,
-            doc_end_s=index.doc_end_s_,
-        )
-
-
-class TopK(NamedTuple):
-    """The best clips scoring above 0, best first; ties broken by the lower clip id.
-
-    ``clips`` int64 (k,), ``scores`` float64 (k,) cosine in [0, 1], ``docs`` int64 (k,)
-    the document that gave each clip its score (-1 for a clip without documents).
-    """
-
-    clips: NDArray[np.int64]
-    scores: NDArray[np.float64]
-    docs: NDArray[np.int64]
 
 
 def _as_words(words: ArrayLike, n_words: int, what: str, max_ndim: int = 1) -> NDArray[np.intp]:
@@ -563,33 +403,3 @@ class IncrementalScorer:
             raise ValueError(f"k must be a positive integer; got {k!r}")
         best, best_doc = self.clip_scores()
         return _top_k(best, best_doc, int(k))
-
-
-def _clip_best(t: ScoringTables, scores: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    s_sorted = scores if t.clip_order is None else scores[t.clip_order]
-    best = np.zeros(t.n_clips, dtype=np.float64)
-    best_doc = np.full(t.n_clips, -1, dtype=np.int64)
-    if s_sorted.size == 0:
-        return best, best_doc
-    seg_max = np.maximum.reduceat(s_sorted, t.clip_starts)
-    best[t.clip_filled] = seg_max
-    # First position in each clip's run equal to the run's maximum: hits are sorted,
-    # so the first hit of each run is where the run id changes.
-    hits = np.flatnonzero(s_sorted == seg_max[t.clip_run])
-    hit_run = t.clip_run[hits]
-    first = hits[np.concatenate(([True], hit_run[1:] != hit_run[:-1]))]
-    best_doc[t.clip_filled] = first if t.clip_order is None else t.clip_order[first]
-    return best, best_doc
-
-
-def _top_k(best: NDArray[np.float64], best_doc: NDArray[np.int64], k: int) -> TopK:
-    n = best.size
-    if k < n:
-        # argpartition picks k arbitrary members of a tie at the boundary; keep every
-        # clip tied with the k-th score so the id tie-break below sees all of them.
-        kth = best[np.argpartition(-best, k - 1)[k - 1]]
-        cand = np.flatnonzero((best >= kth) & (best > 0.0))
-    else:
-        cand = np.flatnonzero(best > 0.0)
-    order = cand[np.lexsort((cand, -best[cand]))][:k]
-    return TopK(order.astype(np.int64), best[order], best_doc[order])

@@ -2,9 +2,10 @@
 
 :class:`SlidingWindow` is the ring buffer that says which words enter and leave, and
 :class:`WindowScorer` composes it with an :class:`~motionwords.daemon.engine.scoring.IncrementalScorer`
-and the hop rule deciding when a ranking is due. The scoring tables, the incremental
-cosine and the top-K ranking live in ``scoring.py``; building the index and the stop list
-in ``index.py``, persistence in ``store.py``, match events in ``matching.py``.
+and the hop rule deciding when a ranking is due. The incremental cosine lives in
+``scoring.py``, the scoring tables and the top-K ranking in ``scoring_tables.py``; building
+the index and the stop list in ``index.py``, persistence in ``store.py``, match events in
+``matching.py``.
 """
 
 from __future__ import annotations
@@ -20,11 +21,10 @@ from motionwords.daemon.engine.scoring import (
     _SMALL,
     RESYNC_EVERY,
     IncrementalScorer,
-    ScoringTables,
-    TopK,
     _as_weights,
     _as_words,
 )
+from motionwords.daemon.engine.scoring_tables import ScoringTables, TopK
 from motionwords.protocol.errors import ConfigError
 
 __all__ = ["SlidingWindow", "WindowScorer"]

@@ -18,8 +18,9 @@ import time
 
 import numpy as np
 
-from motionwords.daemon.engine import scoring
-from motionwords.daemon.engine.scoring import IncrementalScorer, ScoringTables
+from motionwords.daemon.engine import scoring, scoring_tables
+from motionwords.daemon.engine.scoring import IncrementalScorer
+from motionwords.daemon.engine.scoring_tables import ScoringTables
 from motionwords.daemon.engine.window import WindowScorer
 
 
@@ -27,7 +28,7 @@ def make_tables(n_words: int = 200, n_docs: int = 3000, n_clips: int = 180, word
                 n_stop: int = 10, seed: int = 0) -> ScoringTables:
     """Random tf-idf tables with Zipf-like word popularity.
 
-    Documents are laid out like ``index.make_documents``: one whole document per clip
+    Documents are laid out like ``documents.make_documents``: one whole document per clip
     first, then the segments clip by clip, so the per-clip maximum needs its gather.
     """
     rng = np.random.default_rng(seed)
@@ -133,7 +134,7 @@ def _clip_max_variants(tables: ScoringTables, n_calls: int) -> dict[str, float]:
 
     def full() -> None:
         for _ in range(n_calls):
-            scoring._clip_best(tables, scores)
+            scoring_tables._clip_best(tables, scores)
 
     return {name: _best_of(fn) / n_calls * 1e6 for name, fn in
             (("maximum.at (max only)", at), ("gather + reduceat (max only)", reduceat),

@@ -37,9 +37,10 @@ from motionwords.clients.evaluate import _decimate
 from motionwords.clients.retrieval_metrics import average_precision, precision_at_k
 from motionwords.daemon.build import ClipData, fit_engine, load_clips, read_labels, vocabulary_blocks, word_counts
 from motionwords.daemon.config import BuildConfig, load_config, parse_overrides
+from motionwords.daemon.engine.documents import make_documents
 from motionwords.daemon.engine.dtw import dtw_matrix
 from motionwords.daemon.engine.features import N_FEATURES, N_POSE_FEATURES, column_weights
-from motionwords.daemon.engine.index import MotionIndex, make_documents
+from motionwords.daemon.engine.index import MotionIndex
 from motionwords.daemon.engine.vocabulary import Vocabulary
 from motionwords.protocol.errors import ConfigError
 

@@ -1,4 +1,4 @@
-"""Relational features, resampling and the live StreamFeaturizer (engine/features.py)."""
+"""Relational features, resampling and the live StreamFeaturizer (engine/features.py, engine/stream_features.py)."""
 
 from __future__ import annotations
 
@@ -17,14 +17,13 @@ from motionwords.daemon.engine.features import (
     N_FEATURES,
     N_POSE_FEATURES,
     ROOT_MOTION_NAMES,
-    StreamFeaturizer,
-    _finish_many,
     column_weights,
     frame_times,
     pose_features,
     relational_features,
     resample,
 )
+from motionwords.daemon.engine.stream_features import StreamFeaturizer, _finish_many
 from motionwords.protocol.rigs import CANONICAL_JOINTS
 
 J = {name: i for i, name in enumerate(CANONICAL_JOINTS)}

@@ -10,7 +10,21 @@ import sys
 
 import pytest
 
-ENGINE = ["features", "resample", "vocabulary", "index", "scoring", "window", "matching", "store", "dtw"]
+ENGINE = [
+    "features",
+    "stream_features",
+    "resample",
+    "vocabulary",
+    "vocabularies",
+    "index",
+    "documents",
+    "scoring",
+    "scoring_tables",
+    "window",
+    "matching",
+    "store",
+    "dtw",
+]
 PROTOCOL = ["errors", "messages", "wire", "osc", "bvh", "kinematics", "rigs", "limits"]
 
 # `threading` itself is not listed: the stdlib's logging imports it.
@@ -47,6 +61,7 @@ def test_tagger_never_imports_the_service():
     assert "motionwords.daemon.service" not in loaded
 
 
-def test_streams_open_no_sockets():
-    loaded = _loaded_after_import("motionwords.daemon.streams")
+@pytest.mark.parametrize("name", ["streams", "stream_table"])
+def test_streams_open_no_sockets(name):
+    loaded = _loaded_after_import(f"motionwords.daemon.{name}")
     assert not loaded & set(NO_SOCKETS), sorted(loaded & set(NO_SOCKETS))

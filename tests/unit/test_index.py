@@ -1,4 +1,4 @@
-"""MotionIndex: documents, TF-IDF weights, stop list, postings-only scoring, ranking."""
+"""MotionIndex and its documents (index.py, documents.py): TF-IDF weights, stop list, postings-only scoring, ranking."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from motionwords.daemon.engine.index import Hit, MotionIndex, make_documents
+from motionwords.daemon.engine.documents import make_documents
+from motionwords.daemon.engine.index import Hit, MotionIndex
 
 # Toy corpus: three clips, four words, whole clips only (rate 1 Hz, 1 frame = 1 s).
 TOY_CLIPS = [np.array([0, 0, 1, 3]), np.array([1, 2, 2, 3]), np.array([2, 3])]
@@ -313,3 +314,14 @@ def test_soft_counts_are_validated():
         MotionIndex().fit(words, 2, docs, rate_hz=1.0, clip_weights=[-np.ones((2, 2))])
     with pytest.raises(ValueError, match=r"\(n_frames, m\)"):
         MotionIndex().fit([np.array([0, 1])], 2, docs, rate_hz=1.0, clip_weights=[np.ones(2)])
+
+
+def test_docstring_examples_hold():
+    import doctest
+
+    from motionwords.daemon.engine import documents, index, vocabulary
+
+    for module in (documents, index, vocabulary):
+        result = doctest.testmod(module)
+        assert result.failed == 0, module.__name__
+    assert doctest.testmod(documents).attempted >= 2

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from motionwords.daemon.engine import store
-from motionwords.daemon.engine.index import MotionIndex, make_documents
+from motionwords.daemon.engine.documents import make_documents
+from motionwords.daemon.engine.index import MotionIndex
 from motionwords.daemon.engine.store import FORMAT_VERSION, load_index, save_index
 from motionwords.daemon.engine.vocabulary import Vocabulary
 from motionwords.protocol.errors import IndexFormatError

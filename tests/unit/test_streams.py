@@ -1,5 +1,5 @@
-"""The stream table without sockets: stream lifetime, sequence rules, limits, rig changes, and
-refusing an index built with other features."""
+"""The stream table without sockets (stream_table.py, streams.py): stream lifetime, sequence
+rules, limits, rig changes, and refusing an index built with other features."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ import pytest
 from motionwords.clients import synth
 from motionwords.daemon.build import build_index
 from motionwords.daemon.config import load_config
-from motionwords.daemon.streams import Engine, StreamPipeline, StreamTable
+from motionwords.daemon.stream_table import StreamTable
+from motionwords.daemon.streams import Engine, StreamPipeline
 from motionwords.protocol.errors import IndexFormatError, InvalidFrame, LimitExceeded
 from motionwords.protocol.kinematics import forward_kinematics
 from motionwords.protocol.messages import Frame

@@ -11,8 +11,10 @@ import pytest
 from test_scoring import dense_clip_best, dense_scores, dense_scores_soft, random_tables, toy_tables
 
 from motionwords.daemon.engine import window as window_module
-from motionwords.daemon.engine.index import MotionIndex, make_documents
-from motionwords.daemon.engine.scoring import IncrementalScorer, ScoringTables
+from motionwords.daemon.engine.documents import make_documents
+from motionwords.daemon.engine.index import MotionIndex
+from motionwords.daemon.engine.scoring import IncrementalScorer
+from motionwords.daemon.engine.scoring_tables import ScoringTables
 from motionwords.daemon.engine.window import SlidingWindow, WindowScorer
 from motionwords.protocol.errors import ConfigError
 
