@@ -361,6 +361,8 @@ def _blocks(manifest: dict[str, Any], vocab_meta: dict[str, Any], n_features: in
             fail) -> list[tuple[Block, dict[str, Any]]]:
     """The vocabulary blocks with each one's Vocabulary parameters (version 1: one over every column)."""
     if manifest.get("format_version") == 1:
+        if n_features < 1:
+            raise fail("'feature_names' is empty; the vocabulary needs at least one feature")
         return [(Block("all", tuple(range(n_features))), {k: vocab_meta.get(k) for k in _PARAMS})]
     records = vocab_meta.get("blocks")
     if not isinstance(records, list) or not records or not all(isinstance(r, dict) for r in records):

@@ -309,18 +309,28 @@ def test_bad_vocabulary_blocks(saved: Path, block: dict, match: str) -> None:
     _refused(saved, match, "manifest.json")
 
 
-def test_version_1_index_still_loads_as_one_vocabulary(saved: Path, model) -> None:
+def _as_version_1(m: dict) -> None:
     # A version 1 manifest had the Vocabulary parameters at the top of "vocabulary" and no blocks.
-    def to_v1(m):
-        block = m["vocabulary"].pop("blocks")[0]
-        m["vocabulary"].update({k: block[k] for k in ("scaling", "seed", "max_fit_frames", "n_init")})
-        m["format_version"] = 1
-    _rewrite(saved, manifest=to_v1)
+    block = m["vocabulary"].pop("blocks")[0]
+    m["vocabulary"].update({k: block[k] for k in ("scaling", "seed", "max_fit_frames", "n_init")})
+    m["format_version"] = 1
+
+
+def test_version_1_index_still_loads_as_one_vocabulary(saved: Path, model) -> None:
+    _rewrite(saved, manifest=_as_version_1)
     loaded = load_index(saved)
     vocab, index, clip_words = model
     assert loaded.vocabulary.is_plain and loaded.vocabulary.n_words == 8
     np.testing.assert_array_equal(loaded.vocabulary.transform(np.ones((2, N_FEATURES)))[:, 0],
                                   vocab.transform(np.ones((2, N_FEATURES))))
+
+
+def test_version_1_index_without_feature_names_is_refused(saved: Path) -> None:
+    def to_v1(m):
+        _as_version_1(m)
+        m["feature_names"] = []
+    _rewrite(saved, manifest=to_v1)
+    _refused(saved, "'feature_names' is empty", "manifest.json")
 
 
 def test_several_vocabularies_round_trip(tmp_path: Path, model) -> None:
