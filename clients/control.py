@@ -15,6 +15,9 @@ from typing import Any
 
 import zmq
 
+from motionwords.clients.curve import CurveClient
+from motionwords.clients.curve import add_arguments as add_curve_arguments
+from motionwords.clients.curve import from_args as curve_from_args
 from motionwords.protocol import wire
 from motionwords.protocol.errors import MotionwordsError, ProtocolError
 from motionwords.protocol.messages import ControlReply, ControlRequest
@@ -29,8 +32,8 @@ class NoAnswer(MotionwordsError):
 
 
 def request(endpoint: str, cmd: str, args: dict[str, Any] | None = None, *, timeout_ms: int = 2000,
-            context: zmq.Context | None = None) -> ControlReply:
-    """Send one control command and return the daemon's reply.
+            context: zmq.Context | None = None, curve: CurveClient | None = None) -> ControlReply:
+    """Send one control command and return the daemon's reply (``curve``: keys for a CURVE daemon).
 
     Raises
     ------
@@ -42,6 +45,8 @@ def request(endpoint: str, cmd: str, args: dict[str, Any] | None = None, *, time
     ctx = context or zmq.Context.instance()
     sock = ctx.socket(zmq.REQ)
     sock.setsockopt(zmq.LINGER, 0)
+    if curve is not None:
+        curve.apply(sock)
     try:
         sock.connect(endpoint)
         sock.send_multipart(wire.encode(ControlRequest(cmd=cmd, args=args or {}, id=1)))
@@ -70,15 +75,68 @@ def _parse_arg(item: str) -> tuple[str, Any]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("cmd", metavar="COMMAND",
                         help="ping, status, list_streams, list_clips, get_params, set_params, "
-                        "reset_stream, reload, declare_skeleton")
+                        "reset_stream, reload, declare_skeleton, forget_skeleton")
     parser.add_argument("args", nargs="*", metavar="KEY=VALUE",
                         help="command arguments, e.g. set_params top_k=3 enter=0.6; lists as joints=[\"a\",\"b\"]")
     parser.add_argument("--endpoint", default=DEFAULT_CONTROL_ENDPOINT, help=f"default {DEFAULT_CONTROL_ENDPOINT}")
     parser.add_argument("--timeout-ms", type=int, default=2000, help="how long to wait for the reply")
+    parser.add_argument("--all", dest="all_endpoints", action="append", metavar="ENDPOINTS",
+                        help="status only: ask every daemon's control endpoint (comma list or repeated) and "
+                        "print the sums, each daemon's reply and the ones that did not answer")
+    add_curve_arguments(parser)
+
+
+#: ``status`` fields that add up across daemons (the index is replicated: n_clips does not).
+SUMMED_FIELDS = ("n_streams", "frames_in", "frames_out")
+SUMMED_TABLES = ("drops", "counts")
+
+
+def status_all(endpoints: list[str], *, timeout_ms: int = 2000, curve: CurveClient | None = None) -> dict[str, Any]:
+    """``status`` of several daemons, summed: counters add up, tables add up key by key.
+
+    Returns
+    -------
+    dict
+        ``n_daemons`` (that answered), the :data:`SUMMED_FIELDS` and :data:`SUMMED_TABLES`
+        summed, ``daemons`` (endpoint -> its reply) and ``unreachable`` (endpoint -> error).
+    """
+    out: dict[str, Any] = {"n_daemons": 0, **{k: 0 for k in SUMMED_FIELDS}, **{k: {} for k in SUMMED_TABLES},
+                           "daemons": {}, "unreachable": {}}
+    for endpoint in endpoints:
+        try:
+            reply = request(endpoint, "status", timeout_ms=timeout_ms, curve=curve)
+        except MotionwordsError as exc:
+            out["unreachable"][endpoint] = str(exc)
+            continue
+        if not reply.ok or not isinstance(reply.result, dict):
+            out["unreachable"][endpoint] = f"refused status: {reply.error}"
+            continue
+        result = reply.result
+        out["n_daemons"] += 1
+        out["daemons"][endpoint] = result
+        for key in SUMMED_FIELDS:
+            out[key] += int(result.get(key, 0))
+        for key in SUMMED_TABLES:
+            for name, value in (result.get(key) or {}).items():
+                if isinstance(value, (int, float)) and not isinstance(value, bool):
+                    out[key][name] = out[key].get(name, 0) + value
+    return out
 
 
 def main(args: argparse.Namespace) -> int:
-    reply = request(args.endpoint, args.cmd, dict(_parse_arg(a) for a in args.args), timeout_ms=args.timeout_ms)
+    if args.all_endpoints:
+        from motionwords.clients.proxy import split_endpoints
+
+        if args.cmd != "status":
+            raise MotionwordsError(f"--all works with status only (ctl addresses one daemon otherwise); got {args.cmd}")
+        summary = status_all(split_endpoints(args.all_endpoints), timeout_ms=args.timeout_ms,
+                             curve=curve_from_args(args))
+        print(json.dumps(summary, indent=2, default=str))
+        for endpoint, error in summary["unreachable"].items():
+            print(f"motionwords ctl status --all: {endpoint}: {error}", file=sys.stderr)
+        return 1 if summary["unreachable"] else 0
+    reply = request(args.endpoint, args.cmd, dict(_parse_arg(a) for a in args.args), timeout_ms=args.timeout_ms,
+                    curve=curve_from_args(args))
     if reply.ok:
         print(json.dumps(reply.result, indent=2, default=str))
         return 0

@@ -18,7 +18,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections import Counter, defaultdict
+from collections import Counter, defaultdict, deque
 from pathlib import Path
 
 from motionwords.clients import synth
@@ -26,6 +26,7 @@ from motionwords.clients.control import NoAnswer, request
 from motionwords.clients.monitor import Monitor, format_event
 from motionwords.clients.replay import Replayer
 from motionwords.clients.schedule import load_sources
+from motionwords.clients.signals import stop_on_signals
 from motionwords.protocol.bvh import write_bvh
 from motionwords.protocol.errors import MotionwordsError
 from motionwords.protocol.messages import Event, Rank
@@ -44,6 +45,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed", type=float, default=1.0, help="replay speed (default real time)")
     parser.add_argument("--write-library", metavar="DIR",
                         help="only write the demo library (BVH + labels.csv) to DIR and exit")
+    parser.add_argument("--view", action="store_true",
+                        help="also serve the stage view (prints its URL); the performers then loop until Ctrl-C")
+    parser.add_argument("--listen", default="127.0.0.1:8765", metavar="HOST:PORT",
+                        help="where --view serves the page (default 127.0.0.1:8765)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -55,12 +60,18 @@ def main(args: argparse.Namespace) -> int:
     if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
         logging.getLogger("motionwords").setLevel(logging.WARNING)
     return run_demo(workdir=args.workdir, n_variations=args.variations, n_performers=args.performers,
-                    speed=args.speed)
+                    speed=args.speed, view=args.listen if args.view else None)
 
 
 def run_demo(*, workdir: str | None = None, n_variations: int = 4, n_performers: int = 8,
-             speed: float = 1.0, out=sys.stdout) -> int:
-    """Run the demo; returns 0 when every performer's majority top-1 label was right."""
+             speed: float = 1.0, out=sys.stdout, view: str | None = None,
+             stop: threading.Event | None = None) -> int:
+    """Run the demo; returns 0 when every performer's majority top-1 label was right.
+
+    With ``view`` (``HOST:PORT``) the stage view is served there too and the performers
+    loop until ``stop`` is set (by Ctrl-C or SIGTERM when ``stop`` is None): someone is
+    watching the page, so the demo lasts as long as they do.
+    """
     from motionwords.daemon.build import build_index
     from motionwords.daemon.config import load_config
 
@@ -96,12 +107,25 @@ def run_demo(*, workdir: str | None = None, n_variations: int = 4, n_performers:
                "--set", f'zmq.control="{endpoints["control"]}"', "--set", "osc.enabled=false",
                "--set", "osc.destinations=[]", "--set", "service.log_level=\"WARNING\""]
         daemon = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
+        viewer = None
         try:
             _wait_ready(daemon, endpoints["control"])
             print(f"[demo] daemon running (pid {daemon.pid}); replaying {len(sources)} held-out performers "
                   f"at {speed:g}x: {', '.join(sorted(truth))}", file=out)
-            ranks, events = _replay_and_watch(sources, endpoints, speed, out)
+            if view is not None:
+                from motionwords.clients.view import ViewServer
+
+                viewer = ViewServer(endpoints["results"], endpoints["control"], view, index)
+                print(f"[demo] stage view: open {viewer.start()} (the performers loop; Ctrl-C ends the demo)",
+                      file=out, flush=True)
+                stop = stop or threading.Event()
+                with stop_on_signals(stop):
+                    ranks, events = _replay_and_watch(sources, endpoints, speed, out, stop)
+            else:
+                ranks, events = _replay_and_watch(sources, endpoints, speed, out)
         finally:
+            if viewer is not None:
+                viewer.stop()
             daemon.send_signal(signal.SIGTERM)
             try:
                 code = daemon.wait(10)
@@ -130,15 +154,19 @@ def _wait_ready(daemon: subprocess.Popen, control: str) -> None:
     raise MotionwordsError(f"the daemon did not answer on {control} within {DAEMON_START_TIMEOUT_S:.0f} s")
 
 
-def _replay_and_watch(sources, endpoints, speed, out) -> tuple[dict[str, list[Rank]], list[Event]]:
-    ranks: dict[str, list[Rank]] = defaultdict(list)
+def _replay_and_watch(sources, endpoints, speed, out, stop: threading.Event | None = None,
+                      ) -> tuple[dict[str, list[Rank]], list[Event]]:
+    # A demo watched on the page may run for hours: keep only its recent rankings then.
+    ranks: dict[str, list[Rank]] = defaultdict(list if stop is None else lambda: deque(maxlen=3000))
     events: list[Event] = []
     done = threading.Event()
     errors: list[BaseException] = []
 
     def replay() -> None:
         try:
-            Replayer(endpoints["frames"], control=endpoints["control"]).run(sources, speed=speed)
+            # With a stop Event (demo --view) the performers loop until it is set.
+            Replayer(endpoints["frames"], control=endpoints["control"]).run(
+                sources, speed=speed, loop=stop is not None, stop=stop)
             # End every stream so that active matches publish their end events.
             for s in sources:
                 request(endpoints["control"], "reset_stream", {"stream": s.stream})

@@ -18,7 +18,7 @@ import logging
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -101,14 +101,45 @@ def _folds(clips: Sequence[Any], min_per_category: int, holdout_column: str | No
     return folds
 
 
-def _run(clips: Sequence[Any], folds: list[_Fold], rank: Callable[[_Fold, Progress], list[tuple[int, NDArray, float]]],
-         progress: TextIO | None, label: str) -> list[_Answer]:
-    """Run ``rank(fold)`` -> [(query clip, library positions best first, microseconds)]."""
+def _split(folds: list[_Fold], n_parts: int) -> list[_Fold]:
+    """Each fold's queries dealt into up to ``n_parts`` folds of the same library (task sizes)."""
+    out = []
+    for fold in folds:
+        n = max(1, min(n_parts, len(fold.queries)))
+        out += [_Fold(fold.name, fold.library, fold.queries[i::n], fold.leave_one_out) for i in range(n)]
+    return out
+
+
+def _run(clips: Sequence[Any], folds: list[_Fold], rank: Callable[..., list[tuple[int, NDArray, float]]],
+         args: tuple[Any, ...], progress: TextIO | None, label: str, runner: Any = None,
+         split: bool = False) -> list[_Answer]:
+    """Run ``rank(fold, clips, *args)`` -> [(query clip, library positions best first, microseconds)].
+
+    ``rank`` is a module-level function, so ``runner`` (``motionwords.daemon.cluster``) may run
+    each fold as a task elsewhere (``split``: each fold's queries in several tasks, for a
+    ``rank`` whose cost is in the queries rather than in the fold's fit); answers are put
+    back in fold and query order, so the figures do not depend on where the folds ran
+    (only the measured times do).
+    """
     bar = Progress(sum(len(f.queries) for f in folds), f"{label} queries", progress)
+    ranked: dict[tuple[str, int], tuple[int, NDArray, float]] = {}
+    if runner is None or runner.kind == "serial":
+        results: Iterable[tuple[str, list[tuple[int, NDArray, float]]]] = (
+            _rank_task(fold, rank, clips, args) for fold in folds)
+    else:
+        # About four tasks per worker in all: enough to balance, few enough that the clips
+        # are not copied to the pool's processes once per query.
+        tasks = _split(folds, -(-4 * runner.n_workers // len(folds))) if split else folds
+        results = runner.map(_rank_task, tasks, rank, runner.share(list(clips)), args)
+    for name, out in results:
+        for q, order, us in out:
+            ranked[(name, q)] = (q, order, us)
+        bar.advance(len(out))
     answers = []
     for fold in folds:
         lib_labels = np.asarray([clips[i].label for i in fold.library], dtype=object)
-        for q, order, us in rank(fold, bar):
+        for q in fold.queries:
+            q, order, us = ranked[(fold.name, q)]
             same = lib_labels == clips[q].label
             # In leave-one-out the query's own clip is in the library but never a candidate.
             n_rel = int(same.sum()) - int(fold.leave_one_out)
@@ -116,6 +147,12 @@ def _run(clips: Sequence[Any], folds: list[_Fold], rank: Callable[[_Fold, Progre
             answers.append(_Answer(q, fold.name, lib_labels[order], n_rel, n_candidates, us))
     bar.close()
     return answers
+
+
+def _rank_task(fold: _Fold, rank: Callable[..., Any], clips: Sequence[Any],
+               args: tuple[Any, ...]) -> tuple[str, list[tuple[int, NDArray, float]]]:
+    """One fold's queries as a task: ``rank(fold, clips, *args)`` wherever the runner runs it."""
+    return fold.name, rank(fold, clips, *args)
 
 
 def _summarise(clips: Sequence[Any], answers: list[_Answer]) -> dict[str, Any]:
@@ -162,6 +199,7 @@ def evaluate_vsm(
     *,
     holdout_column: str | None = None,
     progress: TextIO | None = None,
+    runner: Any = None,
 ) -> dict[str, Any]:
     """Retrieval quality and query time of the motion-word index (query by example).
 
@@ -188,6 +226,8 @@ def evaluate_vsm(
         Meta column held out (e.g. ``"style"``).
     progress : text stream or None
         Progress bar destination.
+    runner : motionwords.daemon.cluster.Runner or None
+        Where the folds run (one task per fold: its fit and its queries); ``None``: here.
 
     Returns
     -------
@@ -198,31 +238,32 @@ def evaluate_vsm(
         ``queries``.
     """
     config = config or BuildConfig()
-
-    def rank(fold: _Fold, bar: Progress) -> list[tuple[int, NDArray, float]]:
-        library = [clips[i] for i in fold.library]
-        vocabulary, index, _ = fit_engine(library, config)
-        position = {c: p for p, c in enumerate(fold.library)}
-        out = []
-        for q in fold.queries:
-            exclude = position[q] if fold.leave_one_out else None
-            counts = word_counts(vocabulary, clips[q].features, config)
-            # The clock covers the index alone: words are known before a live window asks.
-            t0 = time.perf_counter_ns()
-            hits = index.hits_from_scores(index.score_counts(counts), top_k, exclude)
-            us = (time.perf_counter_ns() - t0) / 1e3
-            order = [h.clip for h in hits]
-            if top_k is None:
-                seen = set(order) | ({exclude} if exclude is not None else set())
-                order += [p for p in range(len(library)) if p not in seen]
-            out.append((q, np.asarray(order, dtype=np.int64), us))
-            bar.advance()
-        return out
-
     folds = _folds(clips, min_per_category, holdout_column)
-    result = _summarise(clips, _run(clips, folds, rank, progress, "vsm"))
+    result = _summarise(clips, _run(clips, folds, _rank_vsm, (config, top_k), progress, "vsm", runner))
     result["settings"] = config_to_dict(config)
     return result
+
+
+def _rank_vsm(fold: _Fold, clips: Sequence[Any], config: BuildConfig,
+              top_k: int | None) -> list[tuple[int, NDArray, float]]:
+    """One fold by the motion-word index: fit on its library, rank its queries (a task)."""
+    library = [clips[i] for i in fold.library]
+    vocabulary, index, _ = fit_engine(library, config)
+    position = {c: p for p, c in enumerate(fold.library)}
+    out = []
+    for q in fold.queries:
+        exclude = position[q] if fold.leave_one_out else None
+        counts = word_counts(vocabulary, clips[q].features, config)
+        # The clock covers the index alone: words are known before a live window asks.
+        t0 = time.perf_counter_ns()
+        hits = index.hits_from_scores(index.score_counts(counts), top_k, exclude)
+        us = (time.perf_counter_ns() - t0) / 1e3
+        order = [h.clip for h in hits]
+        if top_k is None:
+            seen = set(order) | ({exclude} if exclude is not None else set())
+            order += [p for p in range(len(library)) if p not in seen]
+        out.append((q, np.asarray(order, dtype=np.int64), us))
+    return out
 
 
 def evaluate_dtw(
@@ -235,6 +276,7 @@ def evaluate_dtw(
     scaling: str = "zscore",
     holdout_column: str | None = None,
     progress: TextIO | None = None,
+    runner: Any = None,
 ) -> dict[str, Any]:
     """The same protocol as :func:`evaluate_vsm`, ranking by DTW over the 41-D features.
 
@@ -251,6 +293,8 @@ def evaluate_dtw(
     ----------
     clips, min_per_category, holdout_column, progress
         As :func:`evaluate_vsm`.
+    runner : motionwords.daemon.cluster.Runner or None
+        Where the queries run (each fold's queries in several tasks); ``None``: here.
     band : int, float or None
         Sakoe-Chiba window (see ``dtw.band_frames``); the default allows 10% of the longer
         sequence beyond the length difference.
@@ -267,8 +311,7 @@ def evaluate_dtw(
     dict
         As :func:`evaluate_vsm`, with ``settings`` describing the DTW choices.
     """
-    from motionwords.daemon.engine.dtw import band_frames, dtw_matrix, has_fast_dtw
-    from motionwords.daemon.engine.vocabulary import MIN_STD
+    from motionwords.daemon.engine.dtw import band_frames, has_fast_dtw
 
     if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 1:
         raise ValueError(f"step must be an int >= 1 (frames averaged into one); got {step!r}")
@@ -276,34 +319,40 @@ def evaluate_dtw(
     if scaling not in ("zscore", "raw"):
         raise ValueError(f"scaling must be 'zscore' or 'raw'; got {scaling!r}")
 
-    def rank(fold: _Fold, bar: Progress) -> list[tuple[int, NDArray, float]]:
-        frames = np.concatenate([clips[i].features for i in fold.library]).astype(np.float64)
-        if scaling == "zscore":
-            shift, scale = frames.mean(axis=0), np.maximum(frames.std(axis=0), MIN_STD)
-        else:
-            shift, scale = np.zeros(frames.shape[1]), np.ones(frames.shape[1])
-        prepared = {i: _decimate((np.asarray(clips[i].features, dtype=np.float64) - shift) / scale, step)
-                    for i in set(fold.library) | set(fold.queries)}
-        position = {c: p for p, c in enumerate(fold.library)}
-        out = []
-        for q in fold.queries:
-            others = [i for i in fold.library if i != q]
-            t0 = time.perf_counter_ns()
-            dist = dtw_matrix([prepared[q]], band, others=[prepared[i] for i in others])[0]
-            us = (time.perf_counter_ns() - t0) / 1e3
-            if normalise:
-                dist = dist ** 2 / (prepared[q].shape[0] + np.array([prepared[i].shape[0] for i in others]))
-            order = np.array([position[others[j]] for j in np.argsort(dist, kind="stable")], dtype=np.int64)
-            out.append((q, order, us))
-            bar.advance()
-        return out
-
     folds = _folds(clips, min_per_category, holdout_column)
-    result = _summarise(clips, _run(clips, folds, rank, progress, "dtw"))
+    result = _summarise(clips, _run(clips, folds, _rank_dtw, (band, step, normalise, scaling), progress,
+                                    "dtw", runner, split=True))
     result["settings"] = {"band": band, "step": step, "normalise": "dtw^2/(n+m)" if normalise else "none",
                           "scaling": "zscore over the library's frames" if scaling == "zscore" else "raw",
                           "implementation": "dtaidistance (C)" if has_fast_dtw() else "numpy reference"}
     return result
+
+
+def _rank_dtw(fold: _Fold, clips: Sequence[Any], band: int | float | None, step: int, normalise: bool,
+              scaling: str) -> list[tuple[int, NDArray, float]]:
+    """Some of a fold's queries by DTW against its library (a task)."""
+    from motionwords.daemon.engine.dtw import dtw_matrix
+    from motionwords.daemon.engine.vocabulary import MIN_STD
+
+    frames = np.concatenate([clips[i].features for i in fold.library]).astype(np.float64)
+    if scaling == "zscore":
+        shift, scale = frames.mean(axis=0), np.maximum(frames.std(axis=0), MIN_STD)
+    else:
+        shift, scale = np.zeros(frames.shape[1]), np.ones(frames.shape[1])
+    prepared = {i: _decimate((np.asarray(clips[i].features, dtype=np.float64) - shift) / scale, step)
+                for i in set(fold.library) | set(fold.queries)}
+    position = {c: p for p, c in enumerate(fold.library)}
+    out = []
+    for q in fold.queries:
+        others = [i for i in fold.library if i != q]
+        t0 = time.perf_counter_ns()
+        dist = dtw_matrix([prepared[q]], band, others=[prepared[i] for i in others])[0]
+        us = (time.perf_counter_ns() - t0) / 1e3
+        if normalise:
+            dist = dist ** 2 / (prepared[q].shape[0] + np.array([prepared[i].shape[0] for i in others]))
+        order = np.array([position[others[j]] for j in np.argsort(dist, kind="stable")], dtype=np.int64)
+        out.append((q, order, us))
+    return out
 
 
 def _decimate(x: NDArray[np.float64], step: int) -> NDArray[np.float64]:
@@ -331,6 +380,7 @@ def run_eval(
     progress: TextIO | None = sys.stderr,
     dtw_band: int | float | None = 0.1,
     dtw_step: int = 1,
+    scheduler: str | None = None,
 ) -> dict[str, Any]:
     """Evaluate a labelled BVH folder: load, evaluate VSM (and DTW), print, plot, save.
 
@@ -354,6 +404,10 @@ def run_eval(
         Where the report table goes (``None``: nowhere).
     progress : text stream or None
         Progress bars.
+    scheduler : str or None
+        Where the per-file work, the folds and the DTW queries run: a Dask scheduler address,
+        ``local``, ``pool``, ``serial`` (``motionwords.daemon.cluster.open_runner``). Only
+        the measured query times depend on it.
 
     Returns
     -------
@@ -374,10 +428,11 @@ def run_eval(
     dataset = Path(dataset_dir)
     labels_path = Path(labels_csv) if labels_csv is not None else dataset / "labels.csv"
     labels = read_labels(labels_path)
-    clips, failures = load_clips(find_bvh_files([dataset]), config, labels=labels, progress=progress)
+    files = find_bvh_files([dataset])
+    clips, failures = load_clips(files, config, labels=labels, progress=progress, scheduler=scheduler)
     if not clips:
         raise MotionwordsError(f"no usable BVH clip in {dataset} ({len(failures)} failed)")
-    counts = {}
+    counts: dict[str, int] = {}
     for c in clips:
         if c.label is not None:
             counts[c.label] = counts.get(c.label, 0) + 1
@@ -388,13 +443,20 @@ def run_eval(
         "categories": dict(sorted(counts.items())), "min_per_category": min_per_category,
         "rate_hz": config.rate_hz,
     }
-    result["vsm"] = evaluate_vsm(clips, config, min_per_category, holdout_column=holdout_column,
-                                 progress=progress)
-    if baseline == "dtw":
-        result["dtw"] = evaluate_dtw(clips, min_per_category=min_per_category, band=dtw_band, step=dtw_step,
-                                     holdout_column=holdout_column, progress=progress)
-        result["dtw_vsm_time_ratio"] = result["dtw"]["query_us"]["median"] / max(
-            result["vsm"]["query_us"]["median"], 1e-9)
+    from motionwords.daemon.cluster import open_runner
+
+    # Folds and DTW queries are few and heavy: a runner is worth it only with several folds
+    # (hold-out) or DTW; leave-one-out VSM alone is one fold, run here.
+    n_tasks = len(files) if (holdout_column is not None or baseline == "dtw") else 1
+    with open_runner(scheduler, n_jobs=config.n_jobs, n_tasks=n_tasks) as runner:
+        result["runner"] = runner.describe()
+        result["vsm"] = evaluate_vsm(clips, config, min_per_category, holdout_column=holdout_column,
+                                     progress=progress, runner=runner)
+        if baseline == "dtw":
+            result["dtw"] = evaluate_dtw(clips, min_per_category=min_per_category, band=dtw_band, step=dtw_step,
+                                         holdout_column=holdout_column, progress=progress, runner=runner)
+            result["dtw_vsm_time_ratio"] = result["dtw"]["query_us"]["median"] / max(
+                result["vsm"]["query_us"]["median"], 1e-9)
     result["plots"], result["plots_note"] = write_plots(result, plots_dir) if plots_dir else ([], "")
     if json_out is not None:
         write_json(Path(json_out), result)
@@ -421,6 +483,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="DTW Sakoe-Chiba band: share of the longer clip (0.1) or frames (12), 'none'")
     parser.add_argument("--dtw-step", type=int, default=1, metavar="N", help="average N frames into one for DTW")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    from motionwords.daemon.cluster import add_scheduler_argument
+
+    add_scheduler_argument(parser)
     parser.add_argument("--config", metavar="FILE", help="TOML configuration; its [build] table is used")
     parser.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[],
                         help="override a build setting, e.g. --set n_words=128 --set scaling=zscore")
@@ -468,7 +533,7 @@ def main(args: argparse.Namespace | Sequence[str] | None = None) -> int:
         run_eval(args.dataset, labels, baseline=args.baseline, config=config,
                  min_per_category=args.min_per_category, holdout_column=args.holdout,
                  plots_dir=args.plots, json_out=args.json, dtw_band=band, dtw_step=args.dtw_step,
-                 stream=sys.stdout, progress=None if args.quiet else sys.stderr)
+                 stream=sys.stdout, progress=None if args.quiet else sys.stderr, scheduler=args.scheduler)
     except (MotionwordsError, ValueError, OSError) as exc:
         print(f"motionwords eval: error: {exc}", file=sys.stderr)
         return 1

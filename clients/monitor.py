@@ -19,12 +19,16 @@ import shutil
 import sys
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from typing import Any, TextIO
 
 import zmq
 
 from motionwords.clients.control import DEFAULT_CONTROL_ENDPOINT, request
+from motionwords.clients.curve import CurveClient
+from motionwords.clients.curve import add_arguments as add_curve_arguments
+from motionwords.clients.curve import from_args as curve_from_args
+from motionwords.clients.proxy import split_endpoints
 from motionwords.clients.signals import stop_on_signals
 from motionwords.protocol import wire
 from motionwords.protocol.errors import MotionwordsError, ProtocolError
@@ -50,8 +54,11 @@ class Monitor:
 
     Parameters
     ----------
-    endpoint : str
-        The daemon's results endpoint (it binds a PUB; we connect a SUB).
+    endpoint : str or sequence of str
+        The daemon's results endpoint (it binds a PUB; we connect a SUB), or several
+        (a comma list or a sequence): one SUB connects to every daemon, and their
+        messages arrive fair-queued as one feed (each stream comes from the daemon that
+        holds it; see ``motionwords proxy`` for one merged endpoint instead).
     streams : iterable of str, optional
         Only these stream ids (exact match); default all.
     ranks, events, status : bool
@@ -60,6 +67,8 @@ class Monitor:
         Passed to ``wire.decode``.
     context : zmq.Context, optional
         Shared context; by default one is created and terminated by :meth:`close`.
+    curve : CurveClient, optional
+        Keys for a daemon with CURVE on (``security.curve``).
 
     Attributes
     ----------
@@ -69,10 +78,15 @@ class Monitor:
         Messages that did not decode, by ``ProtocolError.reason``; they are skipped.
     """
 
-    def __init__(self, endpoint: str = DEFAULT_RESULTS_ENDPOINT, streams: Iterable[str] | None = None, *,
+    def __init__(self, endpoint: str | Sequence[str] = DEFAULT_RESULTS_ENDPOINT,
+                 streams: Iterable[str] | None = None, *,
                  ranks: bool = True, events: bool = True, status: bool = False,
-                 limits: Limits = DEFAULT_LIMITS, context: zmq.Context | None = None) -> None:
-        self.endpoint = endpoint
+                 limits: Limits = DEFAULT_LIMITS, context: zmq.Context | None = None,
+                 curve: CurveClient | None = None) -> None:
+        self.endpoints = split_endpoints(endpoint)
+        if not self.endpoints:
+            raise MotionwordsError("monitor: no results endpoint given")
+        self.endpoint = ",".join(self.endpoints)
         self.streams = frozenset(streams) if streams else None
         self.limits = limits
         self.n_received = 0
@@ -88,11 +102,14 @@ class Monitor:
                 self._sock.setsockopt(zmq.SUBSCRIBE, prefix + stream.encode("utf-8"))
         if status:
             self._sock.setsockopt(zmq.SUBSCRIBE, wire.STATUS_TOPIC)
-        try:
-            self._sock.connect(endpoint)
-        except zmq.ZMQError as exc:
-            self.close()
-            raise MotionwordsError(f"cannot connect to {endpoint!r}: {exc}") from exc
+        if curve is not None:
+            curve.apply(self._sock)
+        for one in self.endpoints:
+            try:
+                self._sock.connect(one)
+            except zmq.ZMQError as exc:
+                self.close()
+                raise MotionwordsError(f"cannot connect to {one!r}: {exc}") from exc
 
     def recv(self, timeout_s: float) -> Message | None:
         """The next wanted message, or ``None`` if none arrives within ``timeout_s`` seconds."""
@@ -140,7 +157,8 @@ class Monitor:
         self.close()
 
 
-def check_daemon(control: str, timeout_ms: int = 1500, context: zmq.Context | None = None) -> None:
+def check_daemon(control: str, timeout_ms: int = 1500, context: zmq.Context | None = None,
+                 curve: CurveClient | None = None) -> None:
     """``ping`` the daemon's control endpoint.
 
     Raises
@@ -152,7 +170,7 @@ def check_daemon(control: str, timeout_ms: int = 1500, context: zmq.Context | No
     """
     ctx = context or zmq.Context()  # not Context.instance(): leave no global context behind
     try:
-        reply = request(control, "ping", timeout_ms=timeout_ms, context=ctx)
+        reply = request(control, "ping", timeout_ms=timeout_ms, context=ctx, curve=curve)
     except ProtocolError as exc:
         raise MotionwordsError(f"{control} answered, but not as a motionwords daemon: {exc}") from exc
     finally:
@@ -244,10 +262,12 @@ class TerminalView:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``motionwords monitor`` flags."""
-    parser.add_argument("--endpoint", default=DEFAULT_RESULTS_ENDPOINT,
-                        help=f"daemon results endpoint (default {DEFAULT_RESULTS_ENDPOINT})")
-    parser.add_argument("--control", default=DEFAULT_CONTROL_ENDPOINT,
-                        help=f"daemon control endpoint, pinged first (default {DEFAULT_CONTROL_ENDPOINT})")
+    parser.add_argument("--endpoint", action="append", metavar="ENDPOINT",
+                        help=f"daemon results endpoint (default {DEFAULT_RESULTS_ENDPOINT}); repeat it or give "
+                        "a comma list to watch several daemons as one feed, or point it at `motionwords proxy`")
+    parser.add_argument("--control", action="append", metavar="ENDPOINT",
+                        help=f"daemon control endpoint, pinged first (default {DEFAULT_CONTROL_ENDPOINT}); "
+                        "repeatable or a comma list, one per daemon")
     parser.add_argument("--stream", dest="streams", nargs="+", action="extend", metavar="ID",
                         help="only these streams (repeatable)")
     parser.add_argument("--json", action="store_true", help="one JSON object per line, flushed per line")
@@ -257,22 +277,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--status", action="store_true", help="also the daemon's status messages")
     parser.add_argument("--no-ping", action="store_true", help="skip the control ping (a non-daemon publisher)")
     parser.add_argument("--ping-timeout-ms", type=int, default=1500, help="control ping timeout (default 1500)")
+    add_curve_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
     """Run ``motionwords monitor``; 0 when done or interrupted, 2 when no daemon answers."""
     if args.count is not None and args.count < 1:
         raise MotionwordsError(f"--count must be >= 1, got {args.count}")
+    curve = curve_from_args(args)
+    endpoints = split_endpoints(args.endpoint) or [DEFAULT_RESULTS_ENDPOINT]
     if not args.no_ping:
-        try:
-            check_daemon(args.control, args.ping_timeout_ms)
-        except MotionwordsError as exc:
-            print(f"motionwords monitor: {exc}; results endpoint {args.endpoint}", file=sys.stderr)
-            return 2
+        for control in split_endpoints(args.control) or [DEFAULT_CONTROL_ENDPOINT]:
+            try:
+                check_daemon(control, args.ping_timeout_ms, curve=curve)
+            except MotionwordsError as exc:
+                print(f"motionwords monitor: {exc}; results endpoint(s) {','.join(endpoints)}", file=sys.stderr)
+                return 2
     out = sys.stdout
     stop = threading.Event()
-    with stop_on_signals(stop), Monitor(args.endpoint, args.streams, events=not args.no_events,
-                                         status=args.status) as mon:
+    with stop_on_signals(stop), Monitor(endpoints, args.streams, events=not args.no_events,
+                                         status=args.status, curve=curve) as mon:
         if args.json or not out.isatty():
             _run_lines(mon, out, args, stop)
         else:

@@ -24,6 +24,9 @@ from dataclasses import dataclass
 import zmq
 
 from motionwords.clients.control import NoAnswer, request
+from motionwords.clients.curve import CurveClient
+from motionwords.clients.curve import add_arguments as add_curve_arguments
+from motionwords.clients.curve import from_args as curve_from_args
 from motionwords.clients.schedule import FrameSchedule, Source, frame_schedule, load_sources
 from motionwords.clients.signals import stop_on_signals
 from motionwords.protocol import osc, wire
@@ -97,7 +100,8 @@ class _ZmqSender:
     subscription is exact where a fixed sleep only guesses.
     """
 
-    def __init__(self, endpoint: str, fast: bool, context: zmq.Context | None) -> None:
+    def __init__(self, endpoint: str, fast: bool, context: zmq.Context | None,
+                 curve: CurveClient | None = None) -> None:
         self.fast = fast
         self.own_context = context is None
         self.context = context or zmq.Context()
@@ -106,6 +110,8 @@ class _ZmqSender:
         self.sock.setsockopt(zmq.SNDHWM, FAST_SNDHWM if fast else REALTIME_SNDHWM)
         if fast:
             self.sock.setsockopt(zmq.XPUB_NODROP, 1)  # a full window makes send raise Again: we wait
+        if curve is not None:
+            curve.apply(self.sock)
         try:
             self.sock.connect(endpoint)
         except zmq.ZMQError as exc:
@@ -201,12 +207,15 @@ class Replayer:
         Timeout of the ping.
     context : zmq.Context, optional
         Shared context (tests, the demo); by default one is created and terminated per run.
+    curve : CurveClient, optional
+        Keys for a daemon with CURVE on (``security.curve``), for the frames and control sockets.
     """
 
     def __init__(self, endpoint: str = DEFAULT_FRAMES_ENDPOINT, osc: str | tuple[str, int] | None = None, *,
                  control: str | None = None, connect_wait_s: float = 1.0, control_timeout_ms: int = 1500,
-                 context: zmq.Context | None = None) -> None:
+                 context: zmq.Context | None = None, curve: CurveClient | None = None) -> None:
         self.endpoint = endpoint
+        self.curve = curve
         self.osc = osc
         self.control = control
         self.connect_wait_s = connect_wait_s
@@ -233,7 +242,7 @@ class Replayer:
         stop = stop or threading.Event()
         if self.control is not None:
             self._ping()
-        sender = _OscSender(self.osc) if self.osc is not None else _ZmqSender(self.endpoint, fast, self.context)
+        sender = _OscSender(self.osc) if self.osc is not None else _ZmqSender(self.endpoint, fast, self.context, self.curve)
         stats = ReplayStats(n_streams=len(sources))
         try:
             if isinstance(sender, _ZmqSender):
@@ -251,7 +260,7 @@ class Replayer:
     def _ping(self) -> None:
         ctx = self.context or zmq.Context()  # not Context.instance(): leave no global context behind
         try:
-            reply = request(self.control, "ping", timeout_ms=self.control_timeout_ms, context=ctx)
+            reply = request(self.control, "ping", timeout_ms=self.control_timeout_ms, context=ctx, curve=self.curve)
         except ProtocolError as exc:
             raise MotionwordsError(f"{self.control} answered, but not as a motionwords daemon: {exc}") from exc
         finally:
@@ -313,6 +322,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="wait up to S for the daemon's subscription (default 1)")
     parser.add_argument("--ping-timeout-ms", type=int, default=1500, help="--control ping timeout (default 1500)")
     parser.add_argument("--quiet", action="store_true", help="no progress and no summary line")
+    add_curve_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -321,7 +331,7 @@ def main(args: argparse.Namespace) -> int:
         parse_host_port(args.osc)  # a bad destination fails before the files are read
     sources = load_sources(args.files, args.stream, args.start_s, args.units)
     replayer = Replayer(args.endpoint, osc=args.osc, control=args.control, connect_wait_s=args.connect_wait_s,
-                        control_timeout_ms=args.ping_timeout_ms)
+                        control_timeout_ms=args.ping_timeout_ms, curve=curve_from_args(args))
     stop = threading.Event()
     level = log.level
     if args.quiet:

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from motionwords.protocol.bvh import find_bvh_files, read_bvh
 from motionwords.protocol.errors import MotionwordsError
+from motionwords.protocol.fields import is_printable
 from motionwords.protocol.kinematics import forward_kinematics
 from motionwords.protocol.messages import Frame
 
@@ -92,7 +93,7 @@ def stream_ids(paths: Sequence[str | Path], stream: str | None = None) -> list[s
     ['stage-1', 'stage-2']
     """
     if stream is not None:
-        if not stream or not stream.isprintable():
+        if not stream or not is_printable(stream):  # the protocol's rule (SPEC 2)
             raise MotionwordsError(f"stream id must be non-empty and printable, got {stream!r}")
         return [stream] if len(paths) == 1 else [f"{stream}-{i}" for i in range(1, len(paths) + 1)]
     ids: list[str] = []

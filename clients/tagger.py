@@ -6,12 +6,16 @@ the machine allows). With ``--daemon`` they are replayed to a running daemon ove
 ``event/<stream>`` messages are collected. Either way a timeline row is a start event and its end:
 ``recording, start_s, end_s, label, clip, peak_score``. Event times are decision times, so each
 row is shifted back by half the window (the window's centre is what it recognised), clipped to
-the recording; both modes apply the same rule.
+the recording; both modes apply the same rule. A recording that cannot be tagged (not valid
+BVH, a FIFO, a missing path, an empty folder) is reported on stderr, one line naming it, and
+skipped: the others are tagged and the timeline written all the same, and the exit status is
+then 1 (0 when every recording was tagged). The timeline file is written atomically.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import io
 import json
@@ -133,7 +137,8 @@ def tag_via_daemon(source: Source, *, frames: str, results: str, control: str, s
     events: list[Event] = []
     n_ranks = 0
     try:
-        sub.connect(results)
+        for endpoint in results.split(","):  # several daemons' results (or one proxy)
+            sub.connect(endpoint.strip())
         for topic in (b"event/" + stream.encode(), b"rank/" + stream.encode(), wire.STATUS_TOPIC):
             sub.setsockopt(zmq.SUBSCRIBE, topic)
         _wait_for_status(sub, timeout_s)
@@ -217,11 +222,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", choices=("csv", "json"), help="default from the output's extension, else csv")
     parser.add_argument("--daemon", action="store_true", help="go through a running daemon instead of in process")
     parser.add_argument("--frames", default="tcp://127.0.0.1:5770", help="daemon frames endpoint (--daemon)")
-    parser.add_argument("--results", default="tcp://127.0.0.1:5771", help="daemon results endpoint (--daemon)")
+    parser.add_argument("--results", default="tcp://127.0.0.1:5771",
+                        help="daemon results endpoint (--daemon); a comma list subscribes to several daemons")
     parser.add_argument("--control", default="tcp://127.0.0.1:5772", help="daemon control endpoint (--daemon)")
     parser.add_argument("--speed", type=float, default=4.0,
                         help="replay speed through the daemon (--daemon; bounded by its streams.max_frame_rate_hz)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--html", metavar="REPORT.html",
+                        help="also write the timeline as one self-contained HTML page (clients/tag_report.py)")
+    from motionwords.daemon.cluster import add_scheduler_argument
+
+    add_scheduler_argument(parser)  # in-process mode: one task per recording
     parser.add_argument("--config", metavar="FILE", help="TOML configuration (in-process mode: window, match)")
     parser.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[],
                         help="override one setting (in-process mode)")
@@ -233,37 +244,86 @@ def main(args: argparse.Namespace) -> int:
     fmt = args.format or ("json" if str(args.output).endswith(".json") else "csv")
     if not args.daemon and not args.index:
         raise MotionwordsError("tag: in-process mode needs --index INDEX (or use --daemon)")
-    config = engine = None
+    config = None
+    failures: list[str] = []  # one line per recording that could not be tagged, naming it
     if not args.daemon:
         from motionwords.daemon.config import load_config, parse_overrides
         from motionwords.daemon.streams import Engine
 
         config = load_config(args.config, parse_overrides(args.overrides))
-        engine = Engine.load(args.index)
-    sources = load_sources(args.recordings)
-    tags: list[Tag] = []
-    total_s = sum(s.duration_s for s in sources)
+        Engine.load(args.index)  # refuse a bad index here, before any worker starts
     t0 = time.perf_counter()
-    with Progress(len(sources), "recordings", None if args.quiet else sys.stderr) as bar:
-        for source in sources:
-            if args.daemon:
+    if not args.daemon:
+        # One task per recording (tag_in_process), wherever the runner puts it: this process,
+        # the process pool or Dask workers (motionwords.daemon.cluster); same tags everywhere.
+        from motionwords.daemon.cluster import tag_recordings
+
+        tags, total_s, n_recordings = tag_recordings(args.recordings, args.index, config, scheduler=args.scheduler,
+                                                     progress=None if args.quiet else sys.stderr, failures=failures)
+    else:
+        sources = _load_each(args.recordings, failures)
+        n_recordings = len(sources)
+        tags = []
+        total_s = sum(s.duration_s for s in sources)
+        with Progress(len(sources), "recordings", None if args.quiet else sys.stderr) as bar:
+            for source in sources:
                 found, _ = tag_via_daemon(source, frames=args.frames, results=args.results,
                                           control=args.control, speed=args.speed)
-            else:
-                found, _ = tag_in_process(source, engine, config)
-            tags.extend(found)
-            bar.advance(note=Path(source.path or source.stream).name)
+                tags.extend(found)
+                bar.advance(note=Path(source.path or source.stream).name)
     elapsed = time.perf_counter() - t0
     text = format_tags(tags, fmt)
     if args.output == "-":
         sys.stdout.write(text)
     else:
-        tmp = f"{args.output}.tmp{os.getpid()}"
+        write_text_atomic(args.output, text)
+    if getattr(args, "html", None):
+        from motionwords.clients import tag_report
+
+        tag_report.write_html(args.html, tags, tag_report.recording_durations(args.recordings))
+    for failure in failures:
+        print(f"motionwords tag: skipped {failure}", file=sys.stderr)
+    speedup = total_s / elapsed if elapsed > 0 else float("inf")
+    print(f"tag: {n_recordings} recording(s), {total_s:.1f} s of motion in {elapsed:.2f} s "
+          f"({speedup:.0f}x real time), {len(tags)} occurrence(s)"
+          + (f", {len(failures)} skipped" if failures else "")
+          + ("" if args.output == "-" else f" -> {args.output}"), file=sys.stderr)
+    # Exit 1 when any named recording could not be tagged; the others' tags are written anyway.
+    return 1 if failures else 0
+
+
+def _load_each(recordings: Sequence[str], failures: list[str]) -> list[Source]:
+    """Every recording that loads (stream ids as ``load_sources`` gives them); the rest into ``failures``."""
+    from motionwords.clients.schedule import stream_ids
+    from motionwords.protocol.bvh import scan_bvh_paths
+
+    files, problems = scan_bvh_paths(recordings)
+    failures.extend(str(p) for p in problems)
+    sources: list[Source] = []
+    for path, stream in zip(files, stream_ids(files, None)):
+        try:
+            sources.extend(load_sources([path], stream=stream))
+        except MotionwordsError as exc:
+            message = " ".join(str(exc).split())
+            failures.append(message if message.startswith(str(path)) else f"{path}: {message}")
+    return sources
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` to ``path`` atomically: a temporary file beside it, fsync, ``os.replace``.
+
+    On any failure (disk full, read-only folder) the temporary file is removed, an existing
+    file at ``path`` is left as it was, and the ``OSError`` propagates.
+    """
+    target = os.fspath(path)
+    tmp = f"{target}.tmp{os.getpid()}"
+    try:
         with open(tmp, "w", encoding="utf-8", newline="") as fh:
             fh.write(text)
-        os.replace(tmp, args.output)
-    speedup = total_s / elapsed if elapsed > 0 else float("inf")
-    print(f"tag: {len(sources)} recording(s), {total_s:.1f} s of motion in {elapsed:.2f} s "
-          f"({speedup:.0f}x real time), {len(tags)} occurrence(s)"
-          + ("" if args.output == "-" else f" -> {args.output}"), file=sys.stderr)
-    return 0
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise

@@ -13,16 +13,17 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import math
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, TextIO
 
 import numpy as np
 
+from motionwords.daemon import parse_cache
 from motionwords.daemon.config import BuildConfig, config_to_dict
 from motionwords.daemon.engine.documents import make_documents
 from motionwords.daemon.engine.features import (
@@ -34,13 +35,17 @@ from motionwords.daemon.engine.features import (
     resample,
 )
 from motionwords.daemon.engine.index import MotionIndex
+from motionwords.daemon.engine.index_checks import MAX_CLIP_NAME_LEN
+from motionwords.daemon.engine.poses import PoseSet
 from motionwords.daemon.engine.store import save_index
 from motionwords.daemon.engine.vocabularies import Block, VocabularySet, fit_vocabulary_set
 from motionwords.daemon.progress import Progress
 from motionwords.protocol import rigs
-from motionwords.protocol.bvh import find_bvh_files
+from motionwords.protocol.bvh import MAX_BVH_BYTES, find_bvh_files, scan_bvh_paths
 from motionwords.protocol.errors import BvhError, MotionwordsError
+from motionwords.protocol.fields import NOT_PRINTABLE, is_printable
 from motionwords.protocol.kinematics import forward_kinematics
+from motionwords.protocol.safe_files import read_regular
 
 __all__ = [
     "ClipData",
@@ -59,6 +64,9 @@ __all__ = [
 
 #: Bump when the reader, FK or rig mapping change what a cached clip holds.
 CACHE_VERSION = 1
+#: Most analysis-rate frames one clip may resample to (about 27 hours at 30 Hz): bounds the
+#: memory of a clip whatever its header and ``build.rate_hz`` say.
+MAX_ANALYSIS_FRAMES = 3_000_000
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -98,6 +106,8 @@ class ClipData:
     source_rate_hz: float
     n_source_frames: int
     features: np.ndarray
+    #: float16 (n_poses, 15, 3) drawing poses (engine/poses.py), None when build.pose_rate_hz = 0.
+    poses: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -115,7 +125,10 @@ class ClipData:
 
 @dataclass(frozen=True, slots=True)
 class BuildFailure:
-    """A file that could not be used, and why."""
+    """A file (or a named path) that could not be used, and why.
+
+    ``error`` is a whole one-line message that names the file (``"<file>: <reason>"``).
+    """
 
     file: str
     error: str
@@ -146,7 +159,7 @@ class BuildSummary:
         ]
         if self.failures:
             lines.append(f"{len(self.failures)} file(s) skipped:")
-            lines.extend(f"  {f.file}: {f.error}" for f in self.failures)
+            lines.extend(f"  {f.error}" for f in self.failures)
         return "\n".join(lines)
 
 
@@ -194,12 +207,19 @@ def _cache_key(sha: str, config: BuildConfig) -> str:
 
 
 def _parse_one(path: str, config: BuildConfig, cache_dir: str | None) -> dict[str, Any]:
-    """Parse, map and cache one file; returns metadata (arrays go through the cache file)."""
-    data = Path(path).read_bytes()
+    """Parse, map and cache one file; returns metadata and the arrays.
+
+    The file must be a regular file (a FIFO or a device is refused, never waited on) of at
+    most ``MAX_BVH_BYTES``. A cache entry is used only if it reads back intact
+    (:func:`parse_cache.read_entry`); a cache that cannot be written is skipped.
+    """
+    data = read_regular(path, MAX_BVH_BYTES)
     sha = hashlib.sha256(data).hexdigest()
     cache_file = Path(cache_dir) / f"{_cache_key(sha, config)}.npz" if cache_dir else None
-    if cache_file is not None and cache_file.is_file():
-        return {"file": path, "sha256": sha, "cache": str(cache_file), "cached": True}
+    if cache_file is not None:
+        cached = parse_cache.read_entry(cache_file)
+        if cached is not None:
+            return {"file": path, "sha256": sha, "cache": str(cache_file), "arrays": cached, "cached": True}
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError:
@@ -219,13 +239,9 @@ def _parse_one(path: str, config: BuildConfig, cache_dir: str | None) -> dict[st
         "up": np.str_(up),
         "n_source_frames": np.int64(motion.n_frames),
     }
-    if cache_file is None:
-        return {"file": path, "sha256": sha, "arrays": arrays, "cached": False}
-    cache_file.parent.mkdir(parents=True, exist_ok=True)
-    tmp = cache_file.with_suffix(f".tmp{os.getpid()}.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, cache_file)
-    return {"file": path, "sha256": sha, "cache": str(cache_file), "cached": False}
+    if cache_file is not None:
+        parse_cache.write_entry(cache_file, arrays)
+    return {"file": path, "sha256": sha, "arrays": arrays, "cached": False}
 
 
 def _parse_batch(paths: list[str], config: BuildConfig, cache_dir: str | None) -> list[dict[str, Any]]:
@@ -233,19 +249,28 @@ def _parse_batch(paths: list[str], config: BuildConfig, cache_dir: str | None) -
     for path in paths:
         try:
             out.append(_parse_one(path, config, cache_dir))
-        except (MotionwordsError, OSError, ValueError) as exc:
-            out.append({"file": path, "error": str(exc)})
+        except OSError as exc:
+            out.append({"file": path, "error": naming_file(path, f"cannot read the file: {exc.strerror or exc}")})
+        except (MotionwordsError, ValueError) as exc:
+            out.append({"file": path, "error": naming_file(path, str(exc))})
     return out
 
 
+def naming_file(path: str, message: str) -> str:
+    """``message`` as a one-line error that names ``path`` (prefixed unless it already starts with it)."""
+    message = " ".join(str(message).split())
+    return message if message.startswith(str(path)) else f"{path}: {message}"
+
+
 def _read_cached(result: dict[str, Any]) -> dict[str, Any]:
+    """The arrays of a :func:`_parse_one` result (they travel with it; the cache was read there)."""
     if "arrays" in result:
         return result["arrays"]
-    try:
-        with np.load(result["cache"], allow_pickle=False) as npz:
-            return {k: npz[k] for k in npz.files}
-    except (OSError, ValueError, KeyError) as exc:
-        raise BvhError(f"parse cache entry {result['cache']} is unreadable ({exc}); delete it") from exc
+    cached = parse_cache.read_entry(result["cache"])
+    if cached is None:
+        raise BvhError(f"parse cache entry {result['cache']} is missing or damaged; build again",
+                       path=result["file"])
+    return cached
 
 
 # --------------------------------------------------------------------------- features
@@ -265,7 +290,17 @@ def clip_features(positions: np.ndarray, frame_time_s: float, rate_hz: float) ->
     Returns
     -------
     float32 (n_out, n_features)
+
+    Raises
+    ------
+    ValueError
+        The clip would resample to more than ``MAX_ANALYSIS_FRAMES`` frames (checked
+        before any work), or the resampler's own checks.
     """
+    n_out = math.floor(max(positions.shape[0] - 1, 0) * float(frame_time_s) * float(rate_hz)) + 1
+    if not math.isfinite(frame_time_s) or n_out > MAX_ANALYSIS_FRAMES:
+        raise ValueError(f"{positions.shape[0]} frames every {frame_time_s!r} s would resample to "
+                         f"{n_out} frames at {rate_hz} Hz; at most {MAX_ANALYSIS_FRAMES} are allowed")
     times = np.arange(positions.shape[0], dtype=np.float64) * frame_time_s
     grid, _ = resample(positions, times, rate_hz)
     return relational_features(grid, rate_hz)
@@ -279,70 +314,82 @@ def load_clips(
     progress: TextIO | None = sys.stderr,
     use_cache: bool = True,
     summary: BuildSummary | None = None,
+    scheduler: str | None = None,
 ) -> tuple[list[ClipData], list[BuildFailure]]:
     """Parse, map and featurise files, in parallel; bad files are returned as failures.
 
-    With ``config.strict`` the first failure raises instead.
+    With ``config.strict`` the first failure raises instead. ``scheduler`` is a Dask
+    scheduler address or ``local``/``pool``/``serial`` (see ``cluster.open_runner``).
     """
     files = [str(p) for p in paths]
     cache_dir = str(Path(config.cache_dir) if config.cache_dir else default_cache_dir() / "clips") if use_cache else None
-    n_jobs = config.n_jobs or os.cpu_count() or 1
-    n_jobs = max(1, min(n_jobs, len(files)))
-    # Batches rather than single files: each task then amortises its process hop.
-    n_batches = min(len(files), n_jobs * 4)
-    batches = [files[i::n_batches] for i in range(n_batches)] if files else []
     results: dict[str, dict[str, Any]] = {}
     bar = Progress(len(files), "files parsed", progress)
-    if n_jobs == 1 or cache_dir is None:
-        for batch in batches:
-            for r in _parse_batch(batch, config, cache_dir):
+    # Where the per-file task runs (this process, the process pool or Dask) is the runner's
+    # choice (motionwords.daemon.cluster); the task and the result are the same everywhere.
+    from motionwords.daemon import cluster
+
+    with cluster.open_runner(scheduler, n_jobs=config.n_jobs, n_tasks=len(files),
+                             serial=cache_dir is None) as runner:
+        for batch_results in runner.map(cluster.featurise_batch, cluster.batches_of(files, runner.n_workers),
+                                        config, cache_dir):
+            for r in batch_results:
                 results[r["file"]] = r
-                bar.advance()
-    else:
-        with ProcessPoolExecutor(max_workers=n_jobs) as pool:
-            futures = [pool.submit(_parse_batch, b, config, cache_dir) for b in batches]
-            for fut in as_completed(futures):
-                batch_results = fut.result()
-                for r in batch_results:
-                    results[r["file"]] = r
-                bar.advance(len(batch_results))
+            bar.advance(len(batch_results))
     bar.close()
 
     clips: list[ClipData] = []
     failures: list[BuildFailure] = []
     used_ids: set[str] = set()
     labels = labels or {}
+
+    def fail(path: str, message: str) -> None:
+        failure = BuildFailure(path, naming_file(path, message))
+        if config.strict:
+            raise MotionwordsError(failure.error)
+        failures.append(failure)
+
     for path in files:
         r = results[path]
         if "error" in r:
-            if config.strict:
-                raise MotionwordsError(f"{path}: {r['error']}")
-            failures.append(BuildFailure(path, r["error"]))
+            fail(path, r["error"])
             continue
         if summary is not None and r.get("cached"):
             summary.n_cached += 1
-        arrays = _read_cached(r)
-        features = clip_features(arrays["positions"], float(arrays["frame_time_s"]), config.rate_hz)
+        arrays = r["arrays"]
+        features = r["features"]  # computed by the task (cluster.featurise_batch), where it ran
         if features.shape[0] < 2:
-            failure = BuildFailure(path, f"too short: {features.shape[0]} frame(s) at {config.rate_hz} Hz")
-            if config.strict:
-                raise MotionwordsError(f"{failure.file}: {failure.error}")
-            failures.append(failure)
+            fail(path, f"too short: {features.shape[0]} frame(s) at {config.rate_hz} Hz")
             continue
-        stem = Path(path).stem
-        clip_id, k = stem, 2
-        while clip_id in used_ids:
-            clip_id, k = f"{stem}~{k}", k + 1
-        used_ids.add(clip_id)
         row = dict(labels.get(Path(path).name, {}))
         label = row.pop("label", None) or None
+        if label is not None and (len(label) > MAX_CLIP_NAME_LEN or not is_printable(label)):
+            fail(path, f"label {label!r:.60} must be printable and at most {MAX_CLIP_NAME_LEN} characters "
+                       "(the wire's names)")
+            continue
+        clip_id = _clip_id(Path(path).stem, used_ids)
+        used_ids.add(clip_id)
         clips.append(ClipData(
             id=clip_id, file=path, sha256=r["sha256"], label=label, meta=row,
             rig=str(arrays["rig"]), up=str(arrays["up"]),
             source_rate_hz=1.0 / float(arrays["frame_time_s"]),
-            n_source_frames=int(arrays["n_source_frames"]), features=features,
+            n_source_frames=int(arrays["n_source_frames"]), features=features, poses=r.get("poses"),
         ))
     return clips, failures
+
+
+def _clip_id(stem: str, used: set[str]) -> str:
+    """A unique id from a file stem, valid on the wire: printable, at most MAX_CLIP_NAME_LEN characters.
+
+    >>> _clip_id("walk", {"walk", "walk~2"}), _clip_id("a\\nb", set()), len(_clip_id("x" * 300, set()))
+    ('walk~3', 'a_b', 128)
+    """
+    base = NOT_PRINTABLE.sub("_", stem)[:MAX_CLIP_NAME_LEN] or "clip"
+    clip_id, k = base, 2
+    while clip_id in used:
+        suffix = f"~{k}"
+        clip_id, k = base[:MAX_CLIP_NAME_LEN - len(suffix)] + suffix, k + 1
+    return clip_id
 
 
 # --------------------------------------------------------------------------- fit and save
@@ -383,15 +430,22 @@ def fit_engine(clips: list[ClipData], config: BuildConfig) -> tuple[VocabularySe
     """
     if not clips:
         raise MotionwordsError("no usable clips to build an index from")
-    all_features = np.concatenate([c.features for c in clips])
     blocks, n_words, weights = vocabulary_blocks(config)
-    vocabulary = fit_vocabulary_set(all_features, blocks, n_words, column_weights=weights,
-                                    scaling=config.scaling, seed=config.seed,
-                                    max_fit_frames=config.max_fit_frames)
+    if sum(c.features.shape[0] for c in clips) > config.minibatch_above_frames:
+        # Archive scale: MiniBatchKMeans fed clip by clip, no stacked copy of every frame.
+        from motionwords.daemon.cluster import fit_vocabulary_streaming
+
+        vocabulary = fit_vocabulary_streaming(lambda: (c.features for c in clips), blocks, n_words,
+                                              column_weights=weights, scaling=config.scaling, seed=config.seed)
+    else:
+        all_features = np.concatenate([c.features for c in clips])
+        vocabulary = fit_vocabulary_set(all_features, blocks, n_words, column_weights=weights,
+                                        scaling=config.scaling, seed=config.seed,
+                                        max_fit_frames=config.max_fit_frames)
     clip_words = [vocabulary.vocabularies[0].transform(c.features) for c in clips]
     documents = make_documents([len(w) for w in clip_words], config.rate_hz,
                                config.segment_window_s, config.segment_hop_s)
-    index = MotionIndex(stop_share=config.stop_share)
+    index = MotionIndex(stop_share=config.stop_share, tf=config.doc_tf)
     if config.soft_words > 1 or not vocabulary.is_plain:
         soft = [vocabulary.transform_soft(c.features, config.soft_words, config.soft_width) for c in clips]
         index.fit([w for w, _ in soft], vocabulary.n_words, documents, config.rate_hz,
@@ -420,21 +474,36 @@ def build_index(
     labels_csv: str | os.PathLike[str] | None = None,
     progress: TextIO | None = sys.stderr,
     use_cache: bool = True,
+    scheduler: str | None = None,
 ) -> BuildSummary:
-    """Build an index directory from BVH files and folders; returns what it did."""
+    """Build an index directory from BVH files and folders; returns what it did.
+
+    ``scheduler``: where the per-file work runs (a Dask address, ``local``, ``pool``,
+    ``serial``; default ``$MOTIONWORDS_SCHEDULER`` or automatic, see ``cluster.open_runner``).
+    """
     summary = BuildSummary()
     t0 = time.perf_counter()
-    files = find_bvh_files(paths)
+    # A named path that yields no recording (missing, an empty folder, a looping link, a
+    # FIFO) is reported and skipped like a bad file inside a folder (build.strict: fatal).
+    files, problems = scan_bvh_paths(list(paths))
+    if problems and config.strict:
+        raise problems[0]
     labels = read_labels(labels_csv) if labels_csv else None
     summary.n_files = len(files)
     clips, failures = load_clips(files, config, labels=labels, progress=progress,
-                                 use_cache=use_cache, summary=summary)
-    summary.failures = failures
+                                 use_cache=use_cache, summary=summary, scheduler=scheduler)
+    summary.failures = [BuildFailure(p.path or "", str(p)) for p in problems] + failures
+    if not clips and summary.failures:
+        raise MotionwordsError(f"no usable clips to build an index from: {len(summary.failures)} skipped, "
+                               f"the first {summary.failures[0].error}")
     t1 = time.perf_counter()
     vocabulary, index, _ = fit_engine(clips, config)
     t2 = time.perf_counter()
+    poses = None
+    if config.pose_rate_hz and all(c.poses is not None for c in clips):
+        poses = PoseSet.from_clips([c.poses for c in clips], config.pose_rate_hz)
     save_index(out_dir, vocabulary, index, feature_names=list(FEATURE_NAMES),
-               clips=[c.describe(config.rate_hz) for c in clips], config=config_to_dict(config))
+               clips=[c.describe(config.rate_hz) for c in clips], config=config_to_dict(config), poses=poses)
     t3 = time.perf_counter()
     summary.n_clips = len(clips)
     summary.n_frames = int(sum(c.n_frames for c in clips))

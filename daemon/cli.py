@@ -3,7 +3,8 @@
 ``build`` and ``query`` (offline engine), ``serve`` (the daemon) live here; ``eval``, ``replay``,
 ``monitor``, ``tag`` and ``demo`` are mounted from ``motionwords.clients``, each of which exposes
 ``add_arguments(parser)`` and ``main(args) -> int``. Errors the user can fix (bad file, bad config,
-no daemon) print one clear line and exit 2; nothing here prints a traceback for them.
+no daemon) print one clear line and exit 2; a write the disk refuses (full, read-only) prints one
+line and exits 1; nothing here prints a traceback for them.
 """
 
 from __future__ import annotations
@@ -28,6 +29,9 @@ CLIENT_COMMANDS = {
     "tag": ("motionwords.clients.tagger", "write a tag timeline of recordings (offline or via a daemon)"),
     "demo": ("motionwords.clients.demo", "the out-of-the-box demo: build, serve, replay, show matches"),
     "ctl": ("motionwords.clients.control", "send one control command to a running daemon"),
+    "proxy": ("motionwords.clients.proxy", "merge several daemons' results into one endpoint (zmq XSUB/XPUB)"),
+    "view": ("motionwords.clients.view", "the stage view: a browser page of performers and the clips they match"),
+    "keys": ("motionwords.daemon.security", "make and list CURVE key pairs (server, clients)"),
 }
 
 
@@ -62,6 +66,9 @@ def _add_build(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--labels", metavar="CSV", help="labels CSV (file,label,...): metadata only, never ranking")
     p.add_argument("--no-cache", action="store_true", help="parse every file again")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    from motionwords.daemon.cluster import add_scheduler_argument
+
+    add_scheduler_argument(p)
     add_config_arguments(p)
     p.set_defaults(func=_cmd_build)
 
@@ -74,7 +81,8 @@ def _cmd_build(args: argparse.Namespace) -> int:
     if labels is None and len(args.library) == 1 and (Path(args.library[0]) / "labels.csv").is_file():
         labels = str(Path(args.library[0]) / "labels.csv")
     summary = build_index(args.library, args.output, config.build, labels_csv=labels,
-                          progress=None if args.quiet else sys.stderr, use_cache=not args.no_cache)
+                          progress=None if args.quiet else sys.stderr, use_cache=not args.no_cache,
+                          scheduler=args.scheduler)
     print(summary.report(), file=sys.stderr)
     print(f"index written to {args.output}", file=sys.stderr)
     return 0
@@ -125,11 +133,10 @@ def _cmd_query(args: argparse.Namespace) -> int:
 
 def _build_config_from_manifest(section: dict):
     """The build settings an index was made with (so queries get the same features)."""
-    from motionwords.daemon.config import load_config
+    from motionwords.daemon.config import build_config_from_index
 
-    build = section.get("build", section) if isinstance(section, dict) else {}
     try:
-        return load_config(None, {f"build.{k}": v for k, v in build.items()}).build
+        return build_config_from_index(section)
     except MotionwordsError as exc:
         raise MotionwordsError(f"the index's build settings are not valid here: {exc}") from exc
 
@@ -191,6 +198,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FileNotFoundError as exc:
         print(f"motionwords {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the disk refused a write (full, read-only): a runtime failure
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"motionwords {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         return 130
 

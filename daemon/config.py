@@ -22,24 +22,31 @@ from typing import Any
 
 from motionwords.daemon.engine.matching import MatchParams
 from motionwords.protocol.errors import ConfigError
+from motionwords.protocol.fields import is_printable
 from motionwords.protocol.limits import Limits
+from motionwords.protocol.safe_files import read_regular
 
 __all__ = [
     "BuildConfig",
     "ZmqConfig",
     "OscConfig",
+    "VmcConfig",
     "WindowConfig",
     "StreamsConfig",
     "ServiceConfig",
+    "SecurityConfig",
     "Config",
     "load_config",
     "parse_overrides",
+    "build_config_from_index",
     "config_to_dict",
     "config_to_toml",
     "is_loopback_endpoint",
 ]
 
 SCALINGS = ("raw", "zscore")
+#: Largest configuration file read, bytes.
+MAX_CONFIG_BYTES = 1 << 20
 UP_AXES = ("auto", "y", "z", "-y", "-z", "x", "-x")
 
 
@@ -59,7 +66,9 @@ class BuildConfig:
     soft_width: float = 1.5
     seed: int = 0
     max_fit_frames: int = 100_000
+    minibatch_above_frames: int = 5_000_000
     stop_share: float = 0.5
+    doc_tf: str = "linear"
     segment_window_s: float = 2.0
     segment_hop_s: float = 0.5
     up: str = "auto"
@@ -67,6 +76,7 @@ class BuildConfig:
     n_jobs: int = 0
     strict: bool = False
     cache_dir: str = ""
+    pose_rate_hz: float = 15.0
 
     def __post_init__(self) -> None:
         _check_range("build.rate_hz", self.rate_hz, 1.0, 1000.0)
@@ -85,11 +95,15 @@ class BuildConfig:
                               key="build.soft_words")
         _check_range("build.soft_width", self.soft_width, 0.01, 100.0)
         _check_range("build.max_fit_frames", self.max_fit_frames, 100, 100_000_000)
+        _check_range("build.minibatch_above_frames", self.minibatch_above_frames, 100, 10**12)
         _check_range("build.stop_share", self.stop_share, 0.0, 1.0, low_open=True)
+        _check_choice("build.doc_tf", self.doc_tf, ("linear", "sublinear", "bm25"))
         _check_range("build.segment_window_s", self.segment_window_s, 0.1, 3600.0)
         _check_range("build.segment_hop_s", self.segment_hop_s, 0.01, 3600.0)
         _check_choice("build.up", self.up, UP_AXES)
         _check_range("build.n_jobs", self.n_jobs, 0, 1024)
+        if self.pose_rate_hz != 0:  # 0 stores no poses
+            _check_range("build.pose_rate_hz", self.pose_rate_hz, 1.0, 240.0)
         for k, v in self.joint_map.items():
             if not isinstance(v, str):
                 raise ConfigError(f"must map to a joint name (str), got {type(v).__name__}", key=f"build.joint_map.{k}")
@@ -112,12 +126,36 @@ class OscConfig:
     listen: str = "127.0.0.1:5773"
     destinations: list[str] = field(default_factory=lambda: ["127.0.0.1:5775"])
     receive_buffer_bytes: int = 1_048_576
+    allow_senders: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         _parse_host_port("osc.listen", self.listen)
         for i, dest in enumerate(self.destinations):
             _parse_host_port(f"osc.destinations[{i}]", dest)
+        for i, sender in enumerate(self.allow_senders):
+            try:
+                ipaddress.ip_network(sender, strict=False)
+            except ValueError as exc:
+                raise ConfigError(f"must be an IP address or network (192.0.2.7, 10.1.0.0/16), got {sender!r}",
+                                  key=f"osc.allow_senders[{i}]") from exc
         _check_range("osc.receive_buffer_bytes", self.receive_buffer_bytes, 65_536, 256 * 1_048_576)
+
+
+@dataclass(frozen=True, slots=True)
+class VmcConfig:
+    """``[vmc]``: VMC protocol input (OSC bone transforms over UDP, protocol/vmc.py); off by default."""
+
+    enabled: bool = False
+    listen: str = "127.0.0.1:39539"
+    stream_id: str = ""
+    max_senders: int = 16
+
+    def __post_init__(self) -> None:
+        _parse_host_port("vmc.listen", self.listen)
+        _check_range("vmc.max_senders", self.max_senders, 1, 1024)
+        if len(self.stream_id) > 128 or not is_printable(self.stream_id):  # SPEC 2: one rule
+            raise ConfigError(f"must be printable and at most 128 characters, got {self.stream_id!r:.60}",
+                              key="vmc.stream_id")
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,9 +182,16 @@ class StreamsConfig:
 
     idle_timeout_s: float = 10.0
     max_frame_rate_hz: float = 1000.0
+    establish_frames: int = 3
+    prefixes: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        for i, prefix in enumerate(self.prefixes):
+            if not isinstance(prefix, str) or not prefix or not is_printable(prefix) or len(prefix) > 128:
+                raise ConfigError(f"must be a non-empty printable stream-id prefix of at most 128 characters; "
+                                  f"got {prefix!r}", key=f"streams.prefixes[{i}]")
         _check_range("streams.idle_timeout_s", self.idle_timeout_s, 0.1, 86_400.0)
+        _check_range("streams.establish_frames", self.establish_frames, 1, 1000)
         _check_range("streams.max_frame_rate_hz", self.max_frame_rate_hz, 1.0, 1_000_000.0)
 
 
@@ -158,11 +203,24 @@ class ServiceConfig:
     status_interval_s: float = 1.0
     max_batch: int = 1024
     log_level: str = "INFO"
+    results_sndhwm: int = 1000
+    skeleton_topic: bool = True
 
     def __post_init__(self) -> None:
+        _check_range("service.results_sndhwm", self.results_sndhwm, 1, 1_000_000)
         _check_range("service.status_interval_s", self.status_interval_s, 0.05, 3600.0)
         _check_range("service.max_batch", self.max_batch, 1, 1_000_000)
         _check_choice("service.log_level", self.log_level, ("DEBUG", "INFO", "WARNING", "ERROR"))
+
+
+@dataclass(frozen=True, slots=True)
+class SecurityConfig:
+    """``[security]``: CURVE on the ZeroMQ sockets, and a read-only control channel (SECURITY.md)."""
+
+    curve: bool = False
+    key_dir: str = ""
+    allowed_clients_dir: str = ""
+    control_read_only: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,16 +230,19 @@ class Config:
     build: BuildConfig = field(default_factory=BuildConfig)
     zmq: ZmqConfig = field(default_factory=ZmqConfig)
     osc: OscConfig = field(default_factory=OscConfig)
+    vmc: VmcConfig = field(default_factory=VmcConfig)
     window: WindowConfig = field(default_factory=WindowConfig)
     match: MatchParams = field(default_factory=MatchParams)
     limits: Limits = field(default_factory=Limits)
     streams: StreamsConfig = field(default_factory=StreamsConfig)
     service: ServiceConfig = field(default_factory=ServiceConfig)
+    security: SecurityConfig = field(default_factory=SecurityConfig)
 
     def __post_init__(self) -> None:
         if not self.service.allow_remote:
             for key, endpoint in (("zmq.frames", self.zmq.frames), ("zmq.results", self.zmq.results),
-                                  ("zmq.control", self.zmq.control), ("osc.listen", self.osc.listen)):
+                                  ("zmq.control", self.zmq.control), ("osc.listen", self.osc.listen),
+                                  ("vmc.listen", self.vmc.listen)):
                 if not is_loopback_endpoint(endpoint):
                     raise ConfigError(
                         f"binds {endpoint!r}, which is not loopback; set service.allow_remote = true "
@@ -209,10 +270,12 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
     data: dict[str, Any] = {}
     if path is not None:
         try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
+            # A regular file of bounded size only: a FIFO named by mistake must not hang the CLI.
+            data = tomllib.loads(read_regular(path, MAX_CONFIG_BYTES).decode("utf-8"))
         except OSError as exc:
-            raise ConfigError(f"cannot read config file {path}: {exc.strerror}") from exc
+            raise ConfigError(f"cannot read config file {path}: {exc.strerror or exc}") from exc
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{path} is not UTF-8 text: {exc}") from exc
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{path} is not valid TOML: {exc}") from exc
     for dotted, value in (overrides or {}).items():
@@ -224,6 +287,25 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
                 raise ConfigError("is not a table", key=dotted)
         node[leaf] = value
     return _build(Config, data, "")
+
+
+def build_config_from_index(settings: Any) -> BuildConfig:
+    """The build settings an index records (its manifest's ``config``), validated as ``[build]``.
+
+    Takes the flat form ``motionwords build`` writes (``BuildConfig`` fields; missing ones get
+    their defaults) or a whole configuration's nested form (``{"build": {...}, ...}``; the
+    other tables are ignored). An index may come from a stranger: every value gets the rules
+    of the ``[build]`` table (so ``soft_words`` is an int in 1..16, ``rate_hz`` in 1..1000).
+
+    Raises
+    ------
+    ConfigError
+        Not a table, an unknown key, a wrong type or a value out of range (names ``build.<key>``).
+    """
+    if not isinstance(settings, dict):
+        raise ConfigError(f"must be a table, got {type(settings).__name__}", key="build")
+    build = settings["build"] if isinstance(settings.get("build"), dict) else settings
+    return _build(BuildConfig, build, "build")
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
@@ -288,8 +370,10 @@ def _coerce(key: str, value: Any, hint: Any) -> Any:
             raise ConfigError(f"must be an integer, got {value!r}", key=key)
         return value
     if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ConfigError(f"must be a finite number, got {value!r}", key=key)
+        # An int beyond float range (TOML ints are unbounded) is not finite either.
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(
+                value if isinstance(value, float) or abs(value) < 2**1023 else math.inf):
+            raise ConfigError(f"must be a finite number, got {value!r:.40}", key=key)
         return float(value)
     if hint is str:
         if not isinstance(value, str):

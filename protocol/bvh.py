@@ -10,6 +10,7 @@ axis live in :mod:`motionwords.protocol.rigs`.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import io
 import math
@@ -24,8 +25,21 @@ import numpy as np
 from numpy.typing import NDArray
 
 from motionwords.protocol.errors import BvhError
+from motionwords.protocol.safe_files import open_regular, scan_paths
 
-__all__ = ["Skeleton", "Motion", "parse_bvh", "read_bvh", "format_bvh", "write_bvh", "find_bvh_files"]
+__all__ = ["Skeleton", "Motion", "parse_bvh", "read_bvh", "format_bvh", "write_bvh", "find_bvh_files",
+           "scan_bvh_paths", "MIN_FRAME_TIME_S", "MAX_FRAME_TIME_S", "MAX_DURATION_S", "MAX_BVH_BYTES"]
+
+#: ``Frame Time`` accepted, seconds: 1 MHz to 1 frame a second covers every capture system;
+#: anything else is a broken or hostile file, and a huge frame time would make the resampled
+#: length (duration x analysis rate) explode.
+MIN_FRAME_TIME_S = 1e-6
+MAX_FRAME_TIME_S = 1.0
+#: Longest recording accepted, ``Frames x Frame Time`` in seconds (6 hours): checked on the
+#: header, before the MOTION block is read, so a declared length costs nothing.
+MAX_DURATION_S = 6 * 3600.0
+#: Largest BVH file read, bytes (2 GiB: 6 hours at 120 Hz of a 100-channel rig is ~1.5 GB).
+MAX_BVH_BYTES = 2 << 30
 
 #: Channel names, lower-cased as matched -> the spelling stored in :attr:`Skeleton.channels`.
 CHANNEL_NAMES: dict[str, str] = {
@@ -102,11 +116,12 @@ def read_bvh(path: str | os.PathLike[str]) -> Motion:
     Raises
     ------
     BvhError
-        The file cannot be opened or is not valid BVH (names the path and line).
+        The file cannot be opened, is not a regular file (a FIFO, a device), is larger than
+        :data:`MAX_BVH_BYTES`, or is not valid BVH (names the path and line).
     """
     path = os.fspath(path)
     try:
-        with open(path, "rb") as fh:
+        with open_regular(path, MAX_BVH_BYTES) as fh:
             data = fh.read(_HEAD_BYTES)
             if len(data) == _HEAD_BYTES:
                 # Parse the header from the first block, then read the MOTION block
@@ -141,7 +156,9 @@ def parse_bvh(text: str, path: str | None = None) -> Motion:
     ------
     BvhError
         Malformed hierarchy (missing brace, unknown or repeated channel, bad OFFSET),
-        bad ``Frames``/``Frame Time`` (``Frame Time`` must be finite and > 0), or a MOTION
+        bad ``Frames``/``Frame Time`` (``Frame Time`` must lie in [:data:`MIN_FRAME_TIME_S`,
+        :data:`MAX_FRAME_TIME_S`] and ``Frames x Frame Time`` be at most
+        :data:`MAX_DURATION_S`), or a MOTION
         block that does not hold ``Frames`` lines of ``n_channels`` finite numbers.
         ``err.line`` is the 1-based line number of the first offence. Frame lines are
         checked one by one only when the block as a whole fails (wrong total count,
@@ -206,6 +223,12 @@ def _parse_header(data: bytes, path: str | None) -> _Header:
     if not (np.isfinite(frame_time_s) and frame_time_s > 0.0):
         raise BvhError(f"Frame Time must be a finite number of seconds > 0, got {frame_time_s!r}",
                        path=path, line=line_no)
+    if not MIN_FRAME_TIME_S <= frame_time_s <= MAX_FRAME_TIME_S:
+        raise BvhError(f"Frame Time must lie in [{MIN_FRAME_TIME_S:g}, {MAX_FRAME_TIME_S:g}] s "
+                       f"(1 to 1,000,000 frames a second), got {frame_time_s!r}", path=path, line=line_no)
+    if n_frames * frame_time_s > MAX_DURATION_S:
+        raise BvhError(f"Frames x Frame Time is {n_frames * frame_time_s:.6g} s; recordings of at most "
+                       f"{MAX_DURATION_S:g} s are read", path=path, line=line_no)
     return _Header(skeleton, n_frames, frame_time_s, pos, line_no + 1)
 
 
@@ -507,12 +530,21 @@ def format_bvh(motion: Motion) -> str:
 
 
 def write_bvh(path: str | os.PathLike[str], motion: Motion) -> None:
-    """Write ``motion`` as a BVH file at ``path`` (atomically: temp file, then rename)."""
+    """Write ``motion`` as a BVH file at ``path`` (atomically: temp file, then rename).
+
+    On any failure (disk full, read-only directory) the temporary file is removed and the
+    ``OSError`` propagates; an existing file at ``path`` is left as it was.
+    """
     path = os.fspath(path)
     tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w", encoding="ascii", newline="\n") as fh:
-        fh.write(format_bvh(motion))
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", encoding="ascii", newline="\n") as fh:
+            fh.write(format_bvh(motion))
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def find_bvh_files(paths: Sequence[str | os.PathLike[str]]) -> list[Path]:
@@ -521,17 +553,24 @@ def find_bvh_files(paths: Sequence[str | os.PathLike[str]]) -> list[Path]:
     Raises
     ------
     BvhError
-        A path does not exist, or a directory holds no BVH file.
+        The first problem :func:`scan_bvh_paths` finds among the named paths (one that
+        does not exist or is neither a regular file nor a directory, a directory with no
+        BVH file); ``*.bvh`` entries inside a directory that are not regular files are
+        passed over.
     """
-    out: list[Path] = []
-    for p in map(Path, paths):
-        if p.is_dir():
-            found = sorted(f for f in p.rglob("*") if f.suffix.lower() == ".bvh" and f.is_file())
-            if not found:
-                raise BvhError("directory holds no .bvh file (searched recursively)", path=str(p))
-            out.extend(found)
-        elif p.is_file():
-            out.append(p)
-        else:
-            raise BvhError("no such file or directory", path=str(p))
-    return out
+    files, problems = scan_bvh_paths(paths, report_entries=False)
+    if problems:
+        raise problems[0]
+    return files
+
+
+def scan_bvh_paths(paths: Sequence[str | os.PathLike[str]], *,
+                   report_entries: bool = True) -> tuple[list[Path], list[BvhError]]:
+    """Like :func:`find_bvh_files`, but every problem is returned (as a BvhError naming its path).
+
+    See :func:`motionwords.protocol.safe_files.scan_paths` for what counts as a problem;
+    callers report them and go on with the files (``build``, ``tag``) or stop at the first
+    (:func:`find_bvh_files`).
+    """
+    files, problems = scan_paths(paths, ".bvh", report_entries=report_entries)
+    return files, [BvhError(reason, path=path) for path, reason in problems]

@@ -1,25 +1,36 @@
 """The messages motionwords exchanges, as frozen dataclasses, and ``PROTOCOL_VERSION``.
 
 One class per message kind: :class:`Frame` (sender -> daemon), :class:`Rank` with its
-:class:`RankEntry` rows, :class:`Event` and :class:`Status` (daemon -> subscribers),
-:class:`ControlRequest` and :class:`ControlReply` (control channel). Each validates
-itself cheaply on construction and raises the same :class:`ProtocolError` subclass,
-with the same ``reason``, that decoding such a message from the wire would, so that
-``wire.decode`` can build messages straight from unpacked maps. Bytes, topics, limits
-and OSC live in ``wire``, ``limits`` and ``osc``, not here.
+:class:`RankEntry` rows, :class:`Event`, :class:`Status` and :class:`Skeleton` (daemon ->
+subscribers), :class:`ControlRequest` and :class:`ControlReply` (control channel). Each
+validates itself cheaply on construction and raises the same :class:`ProtocolError`
+subclass, with the same ``reason``, that decoding such a message from the wire would, so
+that ``wire.decode`` can build messages straight from unpacked maps. The field rules
+("printable", ids, names) live in ``fields``; bytes, topics, limits and OSC in ``wire``,
+``limits`` and ``osc``, not here.
 """
 
 from __future__ import annotations
 
-import functools
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from motionwords.protocol.errors import DecodeError, InvalidFrame
+from motionwords.protocol.errors import InvalidFrame
+from motionwords.protocol.fields import (
+    _bad_value,
+    _check_plain,
+    _float,
+    _id,
+    _int,
+    _names_problem,
+    _schema,
+    _str,
+    _stream,
+)
+from motionwords.protocol.rigs import CANONICAL_JOINTS
 
 __all__ = [
     "PROTOCOL_VERSION",
@@ -27,11 +38,13 @@ __all__ = [
     "UP_AXES",
     "EVENT_KINDS",
     "CONTROL_COMMANDS",
+    "CANONICAL_JOINTS",
     "Frame",
     "RankEntry",
     "Rank",
     "Event",
     "Status",
+    "Skeleton",
     "ControlRequest",
     "ControlReply",
     "Message",
@@ -39,7 +52,7 @@ __all__ = [
 
 #: ``"major.minor"``. A peer with another major is refused; any minor is accepted.
 #: Kept apart from the package version: the wire changes far less often.
-PROTOCOL_VERSION = "1.0"
+PROTOCOL_VERSION = "1.1"
 
 #: Length units a frame may declare; ``"unknown"`` lets the daemon guess from body size.
 UNITS = ("m", "cm", "mm", "in", "unknown")
@@ -57,110 +70,36 @@ CONTROL_COMMANDS = (
     "reset_stream",
     "reload",
     "declare_skeleton",
+    "forget_skeleton",
 )
 
-# Control args/results are free-form; this bounds how deep _check_plain walks them.
-_MAX_PLAIN_DEPTH = 32
-_INT_MIN, _INT_MAX = -(2**63), 2**64 - 1  # what msgpack can carry
+#: Joints of a :class:`Skeleton` pose: the canonical joints of ``rigs``.
+N_CANONICAL_JOINTS = len(CANONICAL_JOINTS)
 
 
-def _schema(owner: str, name: str, rule: str, value: Any) -> DecodeError:
-    return DecodeError(
-        f"{owner}.{name} must be {rule}, got {type(value).__name__} {value!r:.60}",
-        reason="bad_schema",
-    )
-
-
-def _bad_value(owner: str, name: str, rule: str, value: Any) -> DecodeError:
-    return DecodeError(f"{owner}.{name} must be {rule}, got {value!r:.60}", reason="bad_value")
-
-
-def _int(owner: str, name: str, value: Any, minimum: int | None = 0) -> int:
-    # numpy ints are welcome from local callers; bools are not ints here.
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise _schema(owner, name, "an int", value)
-    value = int(value)
-    if minimum is not None and value < minimum:
-        raise _bad_value(owner, name, f"an int >= {minimum}", value)
-    return value
-
-
-def _float(owner: str, name: str, value: Any, lo: float | None = None, hi: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise _schema(owner, name, "a number", value)
+def _read_only_positions(pos: Any, owner: str, n_joints: int | None) -> NDArray[np.float32]:
+    """``pos`` as a read-only float32 (n, 3) array, n >= 1 (= ``n_joints`` when given), all finite."""
     try:
-        value = float(value)
-    except OverflowError:  # an int beyond float range, from a local caller
-        raise _bad_value(owner, name, "a finite number", value) from None
-    if not math.isfinite(value):
-        raise _bad_value(owner, name, "a finite number", value)
-    if lo is not None and value < lo:
-        raise _bad_value(owner, name, f"a number >= {lo}" if hi is None else f"in [{lo}, {hi}]", value)
-    if hi is not None and value > hi:
-        raise _bad_value(owner, name, f"a number <= {hi}" if lo is None else f"in [{lo}, {hi}]", value)
-    return value
-
-
-def _str(owner: str, name: str, value: Any, *, optional: bool = False, empty: bool = False) -> str | None:
-    if value is None and optional:
-        return None
-    if not isinstance(value, str):
-        raise _schema(owner, name, "a str" + (" or None" if optional else ""), value)
-    if not value and not empty:
-        raise _bad_value(owner, name, "a non-empty str", value)
-    return value
-
-
-def _stream(owner: str, value: Any) -> str:
-    stream = _str(owner, "stream", value)
-    # Stream ids end up in topics, OSC addresses and log lines: no control characters.
-    if not stream.isprintable():
-        raise _bad_value(owner, "stream", "printable (no control characters)", stream)
-    return stream
-
-
-_NAMES_RULE = "joint names must be non-empty printable str"
-
-
-# A stream sends the same names with every frame: checking each distinct tuple once
-# takes the name loop off the hot path.
-@functools.lru_cache(maxsize=256)
-def _joint_names_problem(joints: tuple[Any, ...]) -> str | None:
-    # Printable: names are written into OSC strings, where a NUL would end them.
-    if not all(isinstance(name, str) and name and name.isprintable() for name in joints):
-        return _NAMES_RULE
-    if len(set(joints)) != len(joints):
-        dup = next(name for i, name in enumerate(joints) if name in joints[:i])
-        return f"joint names must be unique; {dup!r} appears twice"
-    return None
-
-
-def _check_plain(value: Any, where: str, depth: int = 0) -> None:
-    """Refuse anything msgpack cannot carry as plain data (numpy scalars, objects)."""
-    if depth > _MAX_PLAIN_DEPTH:
-        raise DecodeError(f"{where} nests deeper than {_MAX_PLAIN_DEPTH} levels", reason="bad_schema")
-    if value is None or isinstance(value, (bool, float, str, bytes)):
-        return
-    if type(value) is int:
-        if not _INT_MIN <= value <= _INT_MAX:
-            raise DecodeError(f"{where} = {value} does not fit in 64 bits", reason="bad_value")
-        return
-    if isinstance(value, (list, tuple)):
-        for i, item in enumerate(value):
-            _check_plain(item, f"{where}[{i}]", depth + 1)
-        return
-    if isinstance(value, dict):
-        for key, item in value.items():
-            if not isinstance(key, str):
-                raise DecodeError(f"{where} has a {type(key).__name__} key {key!r:.40}; keys must be str",
-                                  reason="bad_schema")
-            _check_plain(item, f"{where}[{key!r}]", depth + 1)
-        return
-    raise DecodeError(
-        f"{where} is a {type(value).__module__}.{type(value).__name__}; only None, bool, int, float, "
-        "str, bytes, list and dict with str keys cross the wire (convert numpy scalars with .item())",
-        reason="bad_schema",
-    )
+        # float64 input beyond float32 range becomes inf here; non_finite reports it.
+        with np.errstate(over="ignore", invalid="ignore"):
+            pos = np.asarray(pos, dtype=np.float32)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise InvalidFrame(f"{owner}: positions are not numeric (n_joints, 3): {exc}",
+                           reason="bad_shape") from exc
+    if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] == 0:
+        raise InvalidFrame(f"{owner}: positions must have shape (n_joints >= 1, 3), got {pos.shape}",
+                           reason="bad_shape")
+    if n_joints is not None and pos.shape[0] != n_joints:
+        raise InvalidFrame(f"{owner} names {n_joints} joints but carries {pos.shape[0]} positions",
+                           reason="bad_shape")
+    if not np.isfinite(pos).all():
+        bad = int(np.flatnonzero(~np.isfinite(pos).all(axis=1))[0])
+        raise InvalidFrame(f"{owner}: position of joint {bad} is not finite ({pos[bad].tolist()})",
+                           reason="non_finite")
+    if pos.flags.writeable:
+        pos = pos.copy()  # the caller keeps its array; ours must not change under us
+        pos.flags.writeable = False
+    return pos
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -170,7 +109,8 @@ class Frame:
     Parameters
     ----------
     stream : str
-        Stream id, non-empty and printable.
+        Stream id, non-empty and printable (``fields.is_printable``: no C0/C1 controls,
+        U+2028/U+2029 or surrogates).
     seq : int
         Sender's frame counter, >= 0.
     t : float
@@ -212,10 +152,10 @@ class Frame:
         set_(self, "stream", _stream("Frame", self.stream))
         set_(self, "seq", _int("Frame", "seq", self.seq))
         set_(self, "t", _float("Frame", "t", self.t))
-        if self.units not in UNITS:
+        if _str("Frame", "units", self.units, empty=True) not in UNITS:
             raise _bad_value("Frame", "units", f"one of {UNITS}", self.units)
-        if self.up is not None and self.up not in UP_AXES:
-            raise _bad_value("Frame", "up", f"one of {UP_AXES} or None", self.up)
+        if _str("Frame", "up", self.up, optional=True, empty=True) not in (None, *UP_AXES):
+            raise _bad_value("Frame", "up", f"one of {UP_AXES} or None (nil; OSC spells it '')", self.up)
         if (self.joints is None) == (self.skeleton is None):
             raise InvalidFrame(
                 f"Frame for stream {self.stream!r} must name exactly one of joints and skeleton, "
@@ -226,41 +166,18 @@ class Frame:
             if not isinstance(self.joints, (tuple, list)):
                 raise _schema("Frame", "joints", "a tuple of str", self.joints)
             joints = tuple(self.joints)
-            try:
-                problem = _joint_names_problem(joints)
-            except TypeError:  # an unhashable element: certainly not a str
-                problem = _NAMES_RULE
+            problem = _names_problem(joints)
             if problem is not None:
                 raise InvalidFrame(f"Frame for stream {self.stream!r}: {problem}, got {joints!r:.80}",
                                    reason="bad_joints")
             set_(self, "joints", joints)
         else:
-            _str("Frame", "skeleton", self.skeleton)
+            _id("Frame", "skeleton", self.skeleton)
         set_(self, "positions", self._checked_positions())
 
     def _checked_positions(self) -> NDArray[np.float32]:
-        pos = self.positions
-        try:
-            # float64 input beyond float32 range becomes inf here; non_finite reports it.
-            with np.errstate(over="ignore", invalid="ignore"):
-                pos = np.asarray(pos, dtype=np.float32)
-        except (TypeError, ValueError, OverflowError) as exc:
-            raise InvalidFrame(f"Frame for stream {self.stream!r}: positions are not numeric "
-                               f"(n_joints, 3): {exc}", reason="bad_shape") from exc
-        if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] == 0:
-            raise InvalidFrame(f"Frame for stream {self.stream!r}: positions must have shape "
-                               f"(n_joints >= 1, 3), got {pos.shape}", reason="bad_shape")
-        if self.joints is not None and pos.shape[0] != len(self.joints):
-            raise InvalidFrame(f"Frame for stream {self.stream!r} names {len(self.joints)} joints "
-                               f"but carries {pos.shape[0]} positions", reason="bad_shape")
-        if not np.isfinite(pos).all():
-            bad = int(np.flatnonzero(~np.isfinite(pos).all(axis=1))[0])
-            raise InvalidFrame(f"Frame for stream {self.stream!r} seq {self.seq}: position of joint "
-                               f"{bad} is not finite ({pos[bad].tolist()})", reason="non_finite")
-        if pos.flags.writeable:
-            pos = pos.copy()  # the caller keeps its array; ours must not change under us
-            pos.flags.writeable = False
-        return pos
+        n_joints = None if self.joints is None else len(self.joints)
+        return _read_only_positions(self.positions, f"Frame for stream {self.stream!r} seq {self.seq}", n_joints)
 
     @property
     def n_joints(self) -> int:
@@ -282,7 +199,8 @@ class RankEntry:
     score : float
         Cosine similarity in [0, 1] (clip rounding noise before constructing).
     start_s, end_s : float
-        Matched span within the clip, seconds, ``0 <= start_s <= end_s``.
+        Matched span within the clip, seconds, ``0 <= start_s <= end_s``, and
+        ``end_s <= clip_duration_s`` when that is given (clamp float32 rounding first).
     clip_duration_s : float or None
         Length of the clip, seconds (> 0), so subscribers can place the span
         (OSC ``phase = end_s / clip_duration_s``). ``None`` if unknown.
@@ -308,6 +226,9 @@ class RankEntry:
             duration_s = _float("RankEntry", "clip_duration_s", self.clip_duration_s, 0.0)
             if duration_s == 0.0:
                 raise _bad_value("RankEntry", "clip_duration_s", "> 0 or None", duration_s)
+            if self.end_s > duration_s:
+                # Protocol 1.1: a span lies within its clip (clamp it where it is computed).
+                raise _bad_value("RankEntry", "end_s", f"<= clip_duration_s = {duration_s!r}", self.end_s)
             set_(self, "clip_duration_s", duration_s)
 
 
@@ -453,6 +374,59 @@ class Status:
         _str("Status", "index_path", self.index_path, empty=True)
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class Skeleton:
+    """A stream's canonical pose at the analysis rate, republished on topic ``skeleton/<stream>``.
+
+    What the daemon's features see of a performer: the 15 joints of
+    :data:`CANONICAL_JOINTS` after the rig mapping, turned to Y-up, in body units.
+
+    Parameters
+    ----------
+    stream : str
+        Stream id, as in the frames.
+    seq : int
+        ``seq`` of the sender frame whose arrival produced this pose, >= 0.
+    t : float
+        Time of this pose on the sender clock, seconds: a point of the stream's
+        analysis grid (poses are resampled to the index rate, so ``t`` is at or before
+        that frame's own ``t``).
+    positions : array_like, float32 (15, 3), read-only
+        Joint positions in :data:`CANONICAL_JOINTS` order, Y-up, in body units: the
+        sender's positions divided by the body size ``s`` of that pose (the mean
+        humerus length, as the features define it). The origin is the sender's (scaled):
+        subtract ``positions[0]`` (the root) for a root-relative pose.
+    body_size : float or None
+        ``s`` in the sender's units (> 0), to go back to them; ``None`` if not given.
+
+    Raises
+    ------
+    DecodeError
+        ``bad_schema``/``bad_value`` for stream, seq, t or body_size.
+    InvalidFrame
+        ``bad_shape`` (positions not (15, 3) numbers), ``non_finite`` (NaN or inf).
+    """
+
+    stream: str
+    seq: int
+    t: float
+    positions: NDArray[np.float32]
+    body_size: float | None = None
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "stream", _stream("Skeleton", self.stream))
+        set_(self, "seq", _int("Skeleton", "seq", self.seq))
+        set_(self, "t", _float("Skeleton", "t", self.t))
+        if self.body_size is not None:
+            size = _float("Skeleton", "body_size", self.body_size, 0.0)
+            if size == 0.0:
+                raise _bad_value("Skeleton", "body_size", "> 0 or None", size)
+            set_(self, "body_size", size)
+        set_(self, "positions", _read_only_positions(self.positions, f"Skeleton for stream {self.stream!r}",
+                                                     N_CANONICAL_JOINTS))
+
+
 @dataclass(frozen=True, slots=True)
 class ControlRequest:
     """A command to the daemon on the control channel.
@@ -493,15 +467,21 @@ class ControlReply:
     result : Any
         Plain data (as for ``ControlRequest.args``); ``None`` when not ok.
     error : str or None
-        Why the command failed; required when ``ok`` is False, None otherwise.
+        Why the command failed, as a sentence for people; required when ``ok`` is False,
+        None otherwise.
     id : int or None
         The request's id.
+    reason : str or None
+        Why the command failed, as a code for programs (one of
+        ``errors.CONTROL_REASONS``, or a drop reason when the request itself was
+        refused); None when ok. Optional on input (protocol 1.0 daemons send none).
     """
 
     ok: bool
     result: Any = None
     error: str | None = None
     id: int | None = None
+    reason: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.ok, bool):
@@ -509,11 +489,14 @@ class ControlReply:
         _check_plain(self.result, "ControlReply.result")
         if self.ok and self.error is not None:
             raise _bad_value("ControlReply", "error", "None when ok is True", self.error)
+        if self.ok and self.reason is not None:
+            raise _bad_value("ControlReply", "reason", "None when ok is True", self.reason)
         if not self.ok:
             _str("ControlReply", "error", self.error)
+            _str("ControlReply", "reason", self.reason, optional=True)
         if self.id is not None:
             object.__setattr__(self, "id", _int("ControlReply", "id", self.id, None))
 
 
 #: Any message ``wire.encode`` accepts and ``wire.decode`` returns.
-Message = Frame | Rank | Event | Status | ControlRequest | ControlReply
+Message = Frame | Rank | Event | Status | Skeleton | ControlRequest | ControlReply

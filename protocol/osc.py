@@ -51,6 +51,10 @@ __all__ = [
     "event_message",
     "frame_bundle",
     "frame_messages",
+    "is_bundle",
+    "split_datagram",
+    "message_address",
+    "parse_message",
 ]
 
 #: Inbound: stream s, seq i|h, t f|d|i|h [, units s [, up s ("" = detect)]]. Opens a frame.
@@ -142,8 +146,8 @@ def _split_bundle(dgram: bytes, depth: int, out: list[bytes]) -> None:
                               reason="osc_parse")
 
 
-def _parse(element: bytes) -> tuple[str, list[Any]]:
-    """(address, args) of one OSC message; only our three inbound addresses pass."""
+def _parse(element: bytes, any_address: bool = False) -> tuple[str, list[Any]]:
+    """(address, args) of one OSC message; only our three inbound addresses pass (unless ``any_address``)."""
     # OSC pads every part to 4 bytes; python-osc would zero-fill a cut-off final float.
     if len(element) % 4:
         raise DecodeError(f"OSC message of {len(element)} bytes; OSC messages are a multiple of 4 bytes",
@@ -153,7 +157,7 @@ def _parse(element: bytes) -> tuple[str, list[Any]]:
         tags, _ = osc_types.get_string(element, index) if index < len(element) else (",", index)
     except _OSC_ERRORS as exc:
         raise DecodeError(f"OSC message {element[:24]!r} does not parse: {exc}", reason="osc_parse") from exc
-    if address not in (ADDR_FRAME, ADDR_JOINT, ADDR_COMMIT):
+    if not any_address and address not in (ADDR_FRAME, ADDR_JOINT, ADDR_COMMIT):
         raise DecodeError(f"OSC address {address!r:.60} is not one of {ADDR_FRAME}, {ADDR_JOINT}, "
                           f"{ADDR_COMMIT}", reason="osc_address")
     if not tags.startswith(",") or not _ARG_TAGS.issuperset(tags[1:]):
@@ -163,6 +167,50 @@ def _parse(element: bytes) -> tuple[str, list[Any]]:
         return address, osc_message.OscMessage(element).params
     except _OSC_ERRORS as exc:
         raise DecodeError(f"{address}: arguments do not parse: {exc}", reason="osc_parse") from exc
+
+
+# Public pieces of the bounded walker, for other OSC-based inputs (protocol/vmc.py).
+def is_bundle(datagram: bytes) -> bool:
+    """True when ``datagram`` is an OSC bundle (starts with ``#bundle\\0``)."""
+    return bytes(datagram[:8]) == _BUNDLE_PREFIX
+
+
+def split_datagram(datagram: bytes, limits: Limits = DEFAULT_LIMITS) -> list[bytes]:
+    """The OSC messages of one datagram, in order: itself, or a bundle's messages depth-first.
+
+    Raises ``LimitExceeded`` (``too_large``: over ``max_message_bytes``) or ``DecodeError``
+    (``osc_parse``: neither a message nor a well-framed bundle, nesting > 8). Bundle time
+    tags are ignored. The messages are not parsed: see :func:`message_address` and
+    :func:`parse_message`.
+    """
+    n_bytes = memoryview(datagram).nbytes
+    if n_bytes > limits.max_message_bytes:
+        raise LimitExceeded(f"OSC datagram is {n_bytes} bytes; the limit is max_message_bytes="
+                            f"{limits.max_message_bytes}", reason="too_large")
+    datagram = bytes(datagram)
+    if datagram.startswith(_BUNDLE_PREFIX):
+        out: list[bytes] = []
+        _split_bundle(datagram, 0, out)
+        return out
+    if not datagram.startswith(b"/"):
+        raise DecodeError(f"datagram {datagram[:16]!r} is neither an OSC message nor a bundle", reason="osc_parse")
+    return [datagram]
+
+
+def message_address(element: bytes) -> str:
+    """The address of one OSC message from :func:`split_datagram`; ``DecodeError`` ``osc_parse`` if none."""
+    if len(element) % 4:
+        raise DecodeError(f"OSC message of {len(element)} bytes; OSC messages are a multiple of 4 bytes",
+                          reason="osc_parse")
+    try:
+        return osc_types.get_string(element, 0)[0]
+    except _OSC_ERRORS as exc:
+        raise DecodeError(f"OSC message {element[:24]!r} does not parse: {exc}", reason="osc_parse") from exc
+
+
+def parse_message(element: bytes) -> tuple[str, list[Any]]:
+    """(address, args) of one OSC message, any address; tags outside ``ifhds`` are ``osc_args``."""
+    return _parse(element, any_address=True)
 
 
 def _is_number(x: Any) -> bool:
@@ -336,7 +384,8 @@ class OscFrameAssembler:
         if len(stream) > self.limits.max_stream_id_len:
             raise LimitExceeded(f"stream id {stream[:40]!r}... is {len(stream)} characters; the limit is "
                                 f"max_stream_id_len={self.limits.max_stream_id_len}", reason="too_long")
-        units = args[3] if len(args) > 3 else "m"
+        # OSC has no nil: an empty string is how it spells one (SPEC 2), so "" is the default.
+        units = args[3] if len(args) > 3 and args[3] else "m"
         up = args[4] if len(args) > 4 and args[4] else None
         return _Partial(stream=stream, seq=args[1], t=float(args[2]), units=units, up=up)
 
@@ -414,8 +463,10 @@ def rank_bundle(rank: Rank, clip_count: int | None = None, *, n_slots: int | Non
         Clips in the index. When given, every entry's clip number must be below it,
         since receivers index their own clip tables with it.
     n_slots : int, optional
-        Slots to publish; default ``len(rank.results)``. Pass the daemon's top-K so
-        receivers see a fixed channel set even when fewer clips are ranked.
+        Slots to publish; default ``len(rank.results)``. The daemon passes its
+        configured ``window.top_k`` for the life of the process (SPEC 9), not the live
+        one, so receivers see a fixed channel set whatever ``set_params`` does: fewer
+        results leave empty slots, more are cut to the first ``n_slots``.
 
     Returns
     -------

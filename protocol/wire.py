@@ -7,9 +7,10 @@ Sockets are not opened here.
 
 Wire format, protocol 1.x, as the ordered list of ZeroMQ frames::
 
-    Frame, Rank, Event, Status (PUB -> SUB; SUB filters on the topic prefix)
+    Frame, Rank, Event, Status, Skeleton (PUB -> SUB; SUB filters on the topic prefix)
     [
       topic,    b"frame/<stream>" | b"rank/<stream>" | b"event/<stream>" | b"status"
+                | b"skeleton/<stream>" (1.1)
                 (<stream> is the stream id in UTF-8 and equals payload["stream"])
       payload,  msgpack map, below
     ]
@@ -22,7 +23,7 @@ Wire format, protocol 1.x, as the ordered list of ZeroMQ frames::
 
 Every payload is one msgpack map with str keys; ``encode`` writes the keys in the
 order below (so its bytes are reproducible), decoders must not rely on the order,
-must ignore unknown keys, and may see keys that can be nil omitted::
+must ignore unknown keys, and treat a key whose value is nil exactly as an absent key::
 
     frame    v, type="frame", stream, seq, t, joints | skeleton, pos, units, up
              pos = n_joints*3 little-endian float32 as msgpack bin (rows x,y,z),
@@ -34,8 +35,10 @@ must ignore unknown keys, and may see keys that can be nil omitted::
              duration_s
     status   v, type="status", uptime_s, n_streams, frames_in, frames_out, drops,
              index_version, index_path, n_clips
+    skeleton v, type="skeleton", stream, seq, t, pos, body_size     (1.1)
+             pos = 15*3 little-endian float32 as msgpack bin (canonical joints)
     request  v, type="request", cmd, args, id
-    reply    v, type="reply", ok, result, error, id
+    reply    v, type="reply", ok, result, error, id, reason           (reason: 1.1)
 
 ``v`` is :data:`~motionwords.protocol.messages.PROTOCOL_VERSION`; another major
 is refused (``UnsupportedVersion``), any minor accepted. Field types and units are
@@ -54,8 +57,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from motionwords.protocol.errors import DecodeError, InvalidFrame, LimitExceeded, UnsupportedVersion
+from motionwords.protocol.fields import _check_len
 from motionwords.protocol.limits import DEFAULT_LIMITS, Limits
 from motionwords.protocol.messages import (
+    N_CANONICAL_JOINTS,
     PROTOCOL_VERSION,
     ControlReply,
     ControlRequest,
@@ -64,6 +69,7 @@ from motionwords.protocol.messages import (
     Message,
     Rank,
     RankEntry,
+    Skeleton,
     Status,
 )
 
@@ -72,6 +78,7 @@ __all__ = [
     "RANK_TOPIC_PREFIX",
     "EVENT_TOPIC_PREFIX",
     "STATUS_TOPIC",
+    "SKELETON_TOPIC_PREFIX",
     "REASONS",
     "topic_of",
     "to_map",
@@ -79,12 +86,15 @@ __all__ = [
     "encode",
     "decode",
     "decode_frame",
+    "decode_control",
 ]
 
 FRAME_TOPIC_PREFIX = b"frame/"
 RANK_TOPIC_PREFIX = b"rank/"
 EVENT_TOPIC_PREFIX = b"event/"
 STATUS_TOPIC = b"status"
+#: Protocol 1.1: a stream's canonical pose at the analysis rate (``Skeleton``).
+SKELETON_TOPIC_PREFIX = b"skeleton/"
 
 #: Every ``reason`` ``decode`` can put on a ProtocolError, roughly in the order checks run.
 #: The daemon can create its drop counters from this (plus ``osc.REASONS``).
@@ -96,6 +106,7 @@ REASONS = (
     "bad_schema",       # DecodeError: not a map, missing field, field of the wrong type
     "bad_version",      # DecodeError (malformed v) or UnsupportedVersion (other major)
     "unknown_type",     # DecodeError: type is not one this major defines
+    "wrong_message_type",  # DecodeError: a known type on the wrong topic or socket (a frame without topic...)
     "bad_value",        # DecodeError: right type, out of range (seq < 0, score > 1, units)
     "too_long",         # LimitExceeded: stream id or name over its length limit
     "too_many_joints",  # LimitExceeded: n_joints > max_joints
@@ -114,12 +125,14 @@ _BYTES_PER_JOINT = 3 * _POS_DTYPE.itemsize
 _UNPACK_HEADROOM = 4
 _UTF8_MAX_BYTES = 4  # name limits count characters, msgpack counts bytes
 _MAX_FRAME_MAP_KEYS = 64  # 9 defined keys, room for future minors' extras
-_TOPIC_KINDS = ((FRAME_TOPIC_PREFIX, "frame"), (RANK_TOPIC_PREFIX, "rank"), (EVENT_TOPIC_PREFIX, "event"))
+_TOPIC_KINDS = ((FRAME_TOPIC_PREFIX, "frame"), (RANK_TOPIC_PREFIX, "rank"), (EVENT_TOPIC_PREFIX, "event"),
+                (SKELETON_TOPIC_PREFIX, "skeleton"))
 _CHANNEL_OF_TYPE = {
     "frame": "frame",
     "rank": "rank",
     "event": "event",
     "status": "status",
+    "skeleton": "skeleton",
     "request": "control",
     "reply": "control",
 }
@@ -135,6 +148,8 @@ def topic_of(msg: Message) -> bytes | None:
         return EVENT_TOPIC_PREFIX + msg.stream.encode("utf-8")
     if isinstance(msg, Status):
         return STATUS_TOPIC
+    if isinstance(msg, Skeleton):
+        return SKELETON_TOPIC_PREFIX + msg.stream.encode("utf-8")
     if isinstance(msg, (ControlRequest, ControlReply)):
         return None
     raise TypeError(f"topic_of() takes a motionwords message, got {type(msg).__name__}")
@@ -172,10 +187,13 @@ def to_map(msg: Message) -> dict[str, Any]:
         head.update(type="status", uptime_s=msg.uptime_s, n_streams=msg.n_streams, frames_in=msg.frames_in,
                     frames_out=msg.frames_out, drops=dict(msg.drops), index_version=msg.index_version,
                     index_path=msg.index_path, n_clips=msg.n_clips)
+    elif isinstance(msg, Skeleton):
+        head.update(type="skeleton", stream=msg.stream, seq=msg.seq, t=msg.t,
+                    pos=msg.positions.astype(_POS_DTYPE, copy=False).tobytes(), body_size=msg.body_size)
     elif isinstance(msg, ControlRequest):
         head.update(type="request", cmd=msg.cmd, args=msg.args, id=msg.id)
     elif isinstance(msg, ControlReply):
-        head.update(type="reply", ok=msg.ok, result=msg.result, error=msg.error, id=msg.id)
+        head.update(type="reply", ok=msg.ok, result=msg.result, error=msg.error, id=msg.id, reason=msg.reason)
     else:
         raise TypeError(f"to_map() takes a motionwords message, got {type(msg).__name__}")
     return head
@@ -188,7 +206,7 @@ def to_json(msg: Message) -> dict[str, Any]:
     """
     out = to_map(msg)
     del out["v"]
-    if isinstance(msg, Frame):
+    if isinstance(msg, (Frame, Skeleton)):
         out["pos"] = msg.positions.tolist()
     return out
 
@@ -224,10 +242,11 @@ def encode(msg: Message) -> list[bytes]:
 def decode(frames: Sequence[bytes], limits: Limits = DEFAULT_LIMITS) -> Message:
     """Parse and validate the ZeroMQ frames of one message, cheapest checks first.
 
-    Checks run in the order of :data:`REASONS`: number of parts, total bytes
-    (before anything is parsed), topic, msgpack with per-container caps derived
-    from ``limits``, then the map (v, type, topic agreement), the fields, and
-    last the arrays (joint count, shape, finiteness). Unknown keys are ignored.
+    Checks run in the order of :data:`REASONS` (SPEC section 6 states it exactly):
+    number of parts, total bytes (before anything is parsed), topic, msgpack with
+    per-container caps derived from ``limits``, then the map (v, type, type against
+    topic, topic stream against payload), the fields, and last the arrays (joint
+    count, shape, finiteness). Unknown keys are ignored; a nil value is an absent key.
 
     Parameters
     ----------
@@ -237,7 +256,7 @@ def decode(frames: Sequence[bytes], limits: Limits = DEFAULT_LIMITS) -> Message:
 
     Returns
     -------
-    Frame, Rank, Event, Status, ControlRequest or ControlReply
+    Frame, Rank, Event, Status, Skeleton, ControlRequest or ControlReply
 
     Raises
     ------
@@ -249,14 +268,31 @@ def decode(frames: Sequence[bytes], limits: Limits = DEFAULT_LIMITS) -> Message:
 
 
 def decode_frame(frames: Sequence[bytes], limits: Limits = DEFAULT_LIMITS) -> Frame:
-    """:func:`decode` for the daemon's frame socket: anything but a Frame is ``bad_topic``."""
+    """:func:`decode` for the daemon's frames socket: only ``[b"frame/<stream>", payload]``.
+
+    Another part count is ``bad_parts``; a message of another type (by its topic, or by
+    its payload's ``type``) is ``wrong_message_type``.
+    """
     return _decode(frames, limits, expect="frame")  # type: ignore[return-value]
+
+
+def decode_control(frames: Sequence[bytes], limits: Limits = DEFAULT_LIMITS) -> ControlRequest:
+    """:func:`decode` for the daemon's control socket: only ``[payload]`` with a request.
+
+    ``frames`` is the message without the socket's envelope (ROUTER identity, REQ empty
+    delimiter). Two parts that start with a known topic are ``wrong_message_type`` (a
+    frame or result sent to the control socket); any other count of parts is
+    ``bad_parts``; a valid message of another type (reply, a frame without its topic...)
+    is ``wrong_message_type``.
+    """
+    return _decode(frames, limits, expect="control")  # type: ignore[return-value]
 
 
 def _decode(frames: Sequence[bytes], limits: Limits, expect: str | None) -> Message:
     n_parts = len(frames)
-    if n_parts not in (1, 2):
-        raise DecodeError(f"message has {n_parts} ZeroMQ parts; must be [topic, payload] or [payload]",
+    if n_parts not in (1, 2) or (expect == "frame" and n_parts != 2):
+        raise DecodeError(f"message has {n_parts} ZeroMQ parts; must be "
+                          + ("[topic, payload]" if expect == "frame" else "[topic, payload] or [payload]"),
                           reason="bad_parts")
     n_bytes = 0
     for part in frames:  # bytes is recv_multipart's usual answer; zmq.Frame and the like too
@@ -264,27 +300,58 @@ def _decode(frames: Sequence[bytes], limits: Limits, expect: str | None) -> Mess
     if n_bytes > limits.max_message_bytes:
         raise LimitExceeded(f"message is {n_bytes} bytes; the limit is max_message_bytes="
                             f"{limits.max_message_bytes}", reason="too_large")
+    if expect == "control" and n_parts == 2:
+        channel = _known_channel(bytes(frames[0]))
+        if channel is None:
+            raise DecodeError("control message has 2 ZeroMQ parts; it must be [payload] (one part, after "
+                              f"the socket's envelope); the first part is {_show(bytes(frames[0]))}",
+                              reason="bad_parts")
+        raise DecodeError(f"the control socket takes requests; got a message on the {channel} topic "
+                          f"{_show(bytes(frames[0]))}", reason="wrong_message_type")
     channel, topic_stream = ("control", None) if n_parts == 1 else _parse_topic(bytes(frames[0]))
-    if expect is not None and channel != expect:
-        raise DecodeError(f"expected a {expect} message, got channel {channel!r}", reason="bad_topic")
+    if expect == "frame" and channel != "frame":
+        raise DecodeError(f"the frames socket takes frame messages; got the {channel} topic "
+                          f"{_show(bytes(frames[0]))}", reason="wrong_message_type")
     obj = _unpack(frames[-1], _unpack_options(limits, channel == "frame"))
     if type(obj) is not dict:
         raise DecodeError(f"payload must be a msgpack map, got {type(obj).__name__}", reason="bad_schema")
+    if None in obj.values():
+        # One rule for nil: a key whose value is nil is an absent key.
+        obj = {key: value for key, value in obj.items() if value is not None}
     _check_version(obj.get("v"))
     mtype = obj.get("type")
     if not isinstance(mtype, str) or mtype not in _CHANNEL_OF_TYPE:  # str first: a list is unhashable
         raise DecodeError(f"unknown message type {mtype!r:.40}; protocol {PROTOCOL_VERSION} defines "
                           f"{sorted(_CHANNEL_OF_TYPE)}", reason="unknown_type")
-    if _CHANNEL_OF_TYPE[mtype] != channel:
-        where = "no topic" if channel == "control" else f"topic {bytes(frames[0])[:60]!r}"
-        raise DecodeError(f"a {mtype!r} message cannot arrive with {where}", reason="bad_topic")
+    if _CHANNEL_OF_TYPE[mtype] != channel or (expect == "control" and mtype != "request"):
+        where = "no topic (the control channel)" if channel == "control" else f"topic {_show(bytes(frames[0]))}"
+        raise DecodeError(f"a {mtype!r} message cannot arrive with {where}"
+                          + ("; the control socket takes requests" if expect == "control" else ""),
+                          reason="wrong_message_type")
     if topic_stream is not None:
-        stream = _get(obj, "stream", mtype)
+        stream = obj.get("stream")
         if isinstance(stream, str) and stream != topic_stream:
             raise DecodeError(f"topic names stream {topic_stream!r:.60} but the payload says {stream!r:.60}",
                               reason="bad_topic")
         _check_len(stream, "stream id", limits.max_stream_id_len, "max_stream_id_len")
     return _BUILDERS[mtype](obj, limits)
+
+
+def _show(data: bytes) -> str:
+    """A short, safe picture of untrusted bytes for an error text: never a raw dump."""
+    head = data[:40]
+    if head.isascii() and all(32 <= c < 127 for c in head):
+        return repr(head) + ("..." if len(data) > 40 else "")
+    return f"<{len(data)} bytes, starting {data[:8].hex()}>"
+
+
+def _known_channel(topic: bytes) -> str | None:
+    if topic == STATUS_TOPIC:
+        return "status"
+    for prefix, channel in _TOPIC_KINDS:
+        if topic.startswith(prefix):
+            return channel
+    return None
 
 
 def _parse_topic(topic: bytes) -> tuple[str, str | None]:
@@ -295,12 +362,12 @@ def _parse_topic(topic: bytes) -> tuple[str, str | None]:
             try:
                 stream = topic[len(prefix):].decode("utf-8")
             except UnicodeDecodeError as exc:
-                raise DecodeError(f"topic {topic[:60]!r}: stream id is not UTF-8", reason="bad_topic") from exc
-            if not stream:
-                raise DecodeError(f"topic {topic!r} has no stream id after {prefix!r}", reason="bad_topic")
+                raise DecodeError(f"topic {_show(topic)}: stream id is not UTF-8", reason="bad_topic") from exc
+            # An empty stream id is not the topic's fault: the payload's stream must match
+            # it, and the stream rule (non-empty) refuses it as bad_value, as on OSC.
             return channel, stream
-    raise DecodeError(f"unknown topic {topic[:60]!r}; expected frame/<stream>, rank/<stream>, "
-                      "event/<stream> or status", reason="bad_topic")
+    raise DecodeError(f"unknown topic {_show(topic)}; expected frame/<stream>, rank/<stream>, "
+                      "event/<stream>, skeleton/<stream> or status", reason="bad_topic")
 
 
 @functools.lru_cache(maxsize=16)
@@ -312,7 +379,7 @@ def _unpack_options(limits: Limits, frame_channel: bool) -> dict[str, int]:
         return {"max_str_len": n, "max_bin_len": n, "max_array_len": n, "max_map_len": n}
     longest_name = max(limits.max_name_len, limits.max_stream_id_len)
     return {
-        "max_str_len": _UTF8_MAX_BYTES * longest_name,
+        "max_str_len": _UTF8_MAX_BYTES * longest_name * _UNPACK_HEADROOM,
         "max_bin_len": _BYTES_PER_JOINT * limits.max_joints * _UNPACK_HEADROOM,
         "max_array_len": limits.max_joints * _UNPACK_HEADROOM,
         "max_map_len": _MAX_FRAME_MAP_KEYS,
@@ -357,14 +424,10 @@ def _get(m: dict[str, Any], key: str, owner: str) -> Any:
         raise DecodeError(f"{owner} message has no {key!r} field (required)", reason="bad_schema") from None
 
 
-def _check_len(value: Any, what: str, limit: int, limit_name: str) -> None:
-    if isinstance(value, str) and len(value) > limit:
-        raise LimitExceeded(f"{what} {value[:40]!r}... is {len(value)} characters; the limit is "
-                            f"{limit_name}={limit}", reason="too_long")
-
-
 def _frame(m: dict[str, Any], limits: Limits) -> Frame:
-    stream = _get(m, "stream", "frame")
+    # The order of these checks is SPEC 7.1 step 7: presence, counts and sizes, fields, names.
+    stream, seq, t, pos = _get(m, "stream", "frame"), _get(m, "seq", "frame"), _get(m, "t", "frame"), \
+        _get(m, "pos", "frame")
     joints, skeleton = m.get("joints"), m.get("skeleton")
     if joints is not None:
         if not isinstance(joints, list):
@@ -374,8 +437,8 @@ def _frame(m: dict[str, Any], limits: Limits) -> Frame:
             raise LimitExceeded(f"frame for stream {stream!r:.60} names {len(joints)} joints; the limit "
                                 f"is max_joints={limits.max_joints}", reason="too_many_joints")
     _check_len(skeleton, "skeleton id", limits.max_name_len, "max_name_len")
-    positions = _positions(_get(m, "pos", "frame"), limits, stream)
-    frame = Frame(stream=stream, seq=_get(m, "seq", "frame"), t=_get(m, "t", "frame"), positions=positions,
+    positions = _positions(pos, limits, stream)
+    frame = Frame(stream=stream, seq=seq, t=t, positions=positions,
                   joints=joints, skeleton=skeleton, units=m.get("units", "m"), up=m.get("up"))
     # After construction the names are known to be str; the unpacker caps bound their size.
     if frame.joints is not None and _longest_name(frame.joints) > limits.max_name_len:
@@ -431,13 +494,13 @@ def _rank(m: dict[str, Any], limits: Limits) -> Rank:
             clip=_get(e, "clip", "rank result"), name=_get(e, "name", "rank result"), label=e.get("label"),
             score=_get(e, "score", "rank result"), start_s=_get(e, "start_s", "rank result"),
             end_s=_get(e, "end_s", "rank result"), clip_duration_s=e.get("clip_duration_s")))
-    return Rank(stream=m["stream"], seq=_get(m, "seq", "rank"), t=_get(m, "t", "rank"),
+    return Rank(stream=_get(m, "stream", "rank"), seq=_get(m, "seq", "rank"), t=_get(m, "t", "rank"),
                 latency_ms=_get(m, "latency_ms", "rank"), results=tuple(entries),
                 window_s=_get(m, "window_s", "rank"))
 
 
 def _event(m: dict[str, Any], limits: Limits) -> Event:
-    return Event(stream=m["stream"], kind=_get(m, "kind", "event"), event_id=_get(m, "event_id", "event"),
+    return Event(stream=_get(m, "stream", "event"), kind=_get(m, "kind", "event"), event_id=_get(m, "event_id", "event"),
                  clip=_get(m, "clip", "event"), name=_get(m, "name", "event"), label=m.get("label"),
                  score=_get(m, "score", "event"), t=_get(m, "t", "event"), duration_s=m.get("duration_s"))
 
@@ -452,8 +515,20 @@ def _request(m: dict[str, Any], limits: Limits) -> ControlRequest:
 
 def _reply(m: dict[str, Any], limits: Limits) -> ControlReply:
     return ControlReply(ok=_get(m, "ok", "reply"), result=m.get("result"), error=m.get("error"),
-                        id=m.get("id"))
+                        id=m.get("id"), reason=m.get("reason"))
 
 
-_BUILDERS = {"frame": _frame, "rank": _rank, "event": _event, "status": _status,
+def _skeleton(m: dict[str, Any], limits: Limits) -> Skeleton:
+    pos = _get(m, "pos", "skeleton")
+    if not isinstance(pos, bytes):
+        raise DecodeError(f"skeleton 'pos' must be bin (float32 LE), got {type(pos).__name__}", reason="bad_schema")
+    if len(pos) != N_CANONICAL_JOINTS * _BYTES_PER_JOINT:
+        raise InvalidFrame(f"skeleton 'pos' holds {len(pos)} bytes; it must be {N_CANONICAL_JOINTS * _BYTES_PER_JOINT} "
+                           f"({N_CANONICAL_JOINTS} canonical joints x 3 little-endian float32)", reason="bad_shape")
+    return Skeleton(stream=_get(m, "stream", "skeleton"), seq=_get(m, "seq", "skeleton"),
+                    t=_get(m, "t", "skeleton"), positions=np.frombuffer(pos, dtype=_POS_DTYPE).reshape(-1, 3),
+                    body_size=m.get("body_size"))
+
+
+_BUILDERS = {"frame": _frame, "rank": _rank, "event": _event, "status": _status, "skeleton": _skeleton,
              "request": _request, "reply": _reply}

@@ -26,12 +26,20 @@ from numpy.typing import ArrayLike, NDArray
 
 from motionwords.daemon.engine.documents import DocumentTable, _check_positive
 
-__all__ = ["Hit", "MotionIndex", "IDF_VARIANTS"]
+__all__ = ["Hit", "MotionIndex", "IDF_VARIANTS", "TF_VARIANTS", "BM25_K1", "BM25_B"]
 
 log = logging.getLogger(__name__)
 
 #: Accepted values of ``MotionIndex(idf=...)``.
 IDF_VARIANTS: tuple[str, ...] = ("log",)
+
+#: Accepted values of ``MotionIndex(tf=...)``: how a document's word counts become its term
+#: frequencies (the query always counts linearly, so the live window needs no change).
+TF_VARIANTS: tuple[str, ...] = ("linear", "sublinear", "bm25")
+
+#: BM25 saturation and length normalisation of ``tf="bm25"`` (Robertson's usual values).
+BM25_K1 = 1.2
+BM25_B = 0.75
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,6 +100,11 @@ class MotionIndex:
         ``(0, 1]``, where 1.0 drops nothing.
     idf : {"log"}, default "log"
         The idf variant; only the unsmoothed log above for now.
+    tf : {"linear", "sublinear", "bm25"}, default "linear"
+        Documents' term frequency: ``n_dw / |d|`` as above; ``ln(1 + n_dw)`` (sublinear: a
+        word held for long counts less than in proportion); or BM25's saturation
+        ``n_dw (k1 + 1) / (n_dw + k1 (1 - b + b |d| / mean |d|))`` with
+        :data:`BM25_K1`, :data:`BM25_B`. Only the document side changes.
 
     Attributes
     ----------
@@ -114,9 +127,10 @@ class MotionIndex:
         Analysis frame rate the documents were cut at.
     """
 
-    def __init__(self, stop_share: float = 0.5, idf: str = "log") -> None:
+    def __init__(self, stop_share: float = 0.5, idf: str = "log", tf: str = "linear") -> None:
         self.stop_share = stop_share
         self.idf = idf
+        self.tf = tf
 
     # ------------------------------------------------------------------ fitting
 
@@ -199,7 +213,7 @@ class MotionIndex:
         stop = df / n_docs > self.stop_share
         keep = ~stop[post_word] & (idf[post_word] > 0)
         post_word, post_doc, counts = post_word[keep], post_doc[keep], counts[keep]
-        v = counts / doc_len[post_doc] * idf[post_word]
+        v = _term_frequency(self.tf, counts, doc_len, post_doc) * idf[post_word]
         norm = np.sqrt(np.bincount(post_doc, weights=v * v, minlength=n_docs))
 
         self._set_state(
@@ -439,6 +453,8 @@ class MotionIndex:
             raise ValueError(f"MotionIndex stop_share must be a number in (0, 1]; got {share!r}")
         if self.idf not in IDF_VARIANTS:
             raise ValueError(f"MotionIndex idf must be one of {IDF_VARIANTS}; got {self.idf!r}")
+        if getattr(self, "tf", "linear") not in TF_VARIANTS:
+            raise ValueError(f"MotionIndex tf must be one of {TF_VARIANTS}; got {self.tf!r}")
 
     def _check_fitted(self) -> None:
         if not self.is_fitted:
@@ -469,6 +485,17 @@ class MotionIndex:
         self._clip_ids = sorted_clip[self._clip_bounds]
         # Group number (0 .. n_groups-1) of each grouped document.
         self._clip_group = np.cumsum(np.diff(sorted_clip, prepend=-1) != 0) - 1
+
+
+def _term_frequency(tf: str, counts: NDArray[np.float64], doc_len: NDArray[np.int64],
+                    post_doc: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Each posting's term frequency (see ``MotionIndex(tf=)``); ``doc_len`` per document."""
+    if tf == "sublinear":
+        return np.log1p(counts)
+    if tf == "bm25":
+        relative = doc_len[post_doc] / doc_len.mean()
+        return counts * (BM25_K1 + 1.0) / (counts + BM25_K1 * (1.0 - BM25_B + BM25_B * relative))
+    return counts / doc_len[post_doc]
 
 
 def _concat_clips(

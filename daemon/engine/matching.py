@@ -13,9 +13,10 @@ are stream times, seconds).
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from numbers import Real
 from typing import Literal
@@ -88,9 +89,11 @@ class MatchParams:
 class MatchEvent:
     """A match starting or ending on one stream.
 
-    ``score`` is the key's score at the start, or the peak score over the match at
-    the end (``clip`` is then the clip that reached the peak). ``t_s`` is the stream
-    time of the decision, seconds; ``duration_s`` is set on ends only.
+    ``score`` is the key's score at the transition: at the start, or at the end (the
+    score that ended it: below ``exit``, or trailing the new lead by the switch margin;
+    for a :meth:`Matcher.flush`, the last score it had). ``clip`` is the clip of the
+    key that had that score. ``t_s`` is the stream time of the decision, seconds;
+    ``duration_s`` is set on ends only.
     """
 
     kind: Literal["start", "end"]
@@ -119,6 +122,8 @@ class _Active:
     start_s: float
     peak: float
     peak_clip: int
+    score: float  # the key's score at the last update (the end's score)
+    clip: int  # the clip that had it
 
 
 class Matcher:
@@ -164,14 +169,18 @@ class Matcher:
     to BVH's 7 digits, 0.0333333 s, do not lose a hop). Scores between ``exit`` and ``enter``
     change nothing, whatever the state. Events carry the decision time ``t_s`` (the
     onset was about ``min_hold_s`` earlier). A start's ``score`` is the key's score
-    at ``t``; an end carries its start's ``event_id``, the peak score over the match
-    (from the lead's onset, hold included) with the clip that reached it, and
-    ``duration_s`` = end ``t_s`` - start ``t_s``. ``event_id`` counts 1, 2, ... per
-    Matcher and is never reused, not even after :meth:`reset`.
+    at ``t``; an end carries its start's ``event_id``, the key's score at the update
+    that ended it (0 when the key left the candidates; for :meth:`flush`, its score at
+    the last update) with the clip that had it, and ``duration_s`` = end ``t_s`` -
+    start ``t_s``. ``event_id`` counts 1, 2, ... per Matcher (or takes the next of the
+    shared ``event_ids``) and is never reused, not even after :meth:`reset`.
 
     Parameters
     ----------
     params : MatchParams
+    event_ids : iterator of int or None
+        Source of event ids, shared by several matchers so that ids stay unique and
+        increasing across them (the daemon's streams); None counts 1, 2, ... here.
 
     Examples
     --------
@@ -181,7 +190,7 @@ class Matcher:
     >>> [(e.kind, e.event_id, e.t_s) for e in m.update(0.5, [("walk", 3, "walk", 0.7)])]
     [('start', 1, 0.5)]
     >>> [(e.kind, e.score, e.duration_s) for e in m.flush(2.0)]
-    [('end', 0.8, 1.5)]
+    [('end', 0.7, 1.5)]
 
     The vote: bye's single clip is first, but guide's two clips just below outvote it
     (1 against exp(-0.1) + exp(-0.2) = 1.72 for ``w = 0.1``):
@@ -192,9 +201,10 @@ class Matcher:
     [('start', 'guide', 0.89)]
     """
 
-    def __init__(self, params: MatchParams | None = None) -> None:
+    def __init__(self, params: MatchParams | None = None, event_ids: Iterator[int] | None = None) -> None:
         self.params = MatchParams() if params is None else params
-        self._next_id = 1  # never rewound, not even by reset(): ids stay unique per Matcher
+        # Never rewound, not even by reset(): ids stay unique per Matcher (or per shared source).
+        self._event_ids = itertools.count(1) if event_ids is None else event_ids
         self.reset()
 
     @property
@@ -240,11 +250,18 @@ class Matcher:
         return self._update(float(t_s), candidates, best)
 
     def flush(self, t_s: float) -> list[MatchEvent]:
-        """End the match in progress at ``t_s`` (stream stopped or evicted) and go idle."""
-        self._check_time(t_s)
-        events = [] if self._active is None else [self._end(float(t_s))]
+        """End the match in progress at ``t_s`` (stream stopped or evicted) and go idle.
+
+        A ``t_s`` before the last update is taken as the last update's time: ending is
+        always possible (the stream's last accepted frame can be older than a refused frame
+        that already ended the match), and time never goes back.
+        """
+        if isinstance(t_s, bool) or not isinstance(t_s, Real) or not math.isfinite(t_s):
+            raise ValueError(f"match time must be a finite number of seconds; got {t_s!r}")
+        t = float(t_s) if self._last_t is None else max(float(t_s), self._last_t)
+        events = [] if self._active is None else [self._end(t)]
         self.reset()
-        self._last_t = float(t_s)
+        self._last_t = t
         return events
 
     def _check_time(self, t_s: float) -> None:
@@ -272,9 +289,10 @@ class Matcher:
         active = self._active
         if active is None:
             return self._maybe_start(t_s, best)
-        score, clip, _ = best.get(active.key, (0.0, active.peak_clip, active.label))
+        score, clip, _ = best.get(active.key, (0.0, active.clip, active.label))
         if score > active.peak:
             active.peak, active.peak_clip = score, clip
+        active.score, active.clip = score, clip
         if score >= p.exit:
             self._low_since = None
         elif self._low_since is None:
@@ -296,9 +314,9 @@ class Matcher:
             return []
         key = lead.key
         score, clip, label = best[key]
-        event_id, self._next_id = self._next_id, self._next_id + 1
+        event_id = next(self._event_ids)
         # The peak counts from the onset: the hold period is part of the motion.
-        self._active = _Active(event_id, key, label, t_s, lead.peak, lead.peak_clip)
+        self._active = _Active(event_id, key, label, t_s, lead.peak, lead.peak_clip, score, clip)
         log.debug("match %d start: %s (clip %d) score %.3f at %.3f s", event_id, key, clip, score, t_s)
         return [MatchEvent("start", event_id, key, clip, label, score, t_s, None)]
 
@@ -307,8 +325,9 @@ class Matcher:
         assert a is not None  # callers check; an invariant, not input
         self._active, self._challenger, self._low_since = None, None, None
         duration = t_s - a.start_s
-        log.debug("match %d end: %s peak %.3f after %.3f s", a.event_id, a.key, a.peak, duration)
-        return MatchEvent("end", a.event_id, a.key, a.peak_clip, a.label, a.peak, t_s, duration)
+        log.debug("match %d end: %s score %.3f (peak %.3f) after %.3f s", a.event_id, a.key, a.score, a.peak,
+                  duration)
+        return MatchEvent("end", a.event_id, a.key, a.clip, a.label, a.score, t_s, duration)
 
 
 def _best_by_key(candidates: Sequence[Candidate]) -> dict[str, tuple[float, int, str | None]]:

@@ -154,18 +154,33 @@ def check_times(times_s: ArrayLike, n_frames: int) -> NDArray[np.float64]:
     return arr
 
 
+#: Most steps grid_count moves its first estimate by. The product ``(t_last - t0) * rate``
+#: is off by at most one grid step wherever a step is wider than the rounding of ``t0``;
+#: needing more means the grid cannot be resolved at these times (e.g. ``t0 = 1e20``,
+#: where ``t0 + 1 / 30 == t0``), which once meant a walk of millions of steps.
+_MAX_GRID_CORRECTION = 4
+
+
 def grid_count(t0: float, t_last: float, rate_hz: float) -> int:
-    """Number of ``k >= 0`` with ``t0 + k / rate_hz <= t_last``, as evaluated in float64."""
+    """Number of ``k >= 0`` with ``t0 + k / rate_hz <= t_last``, as evaluated in float64.
+
+    Bounded work: raises ValueError when the times are too large for the grid to be
+    resolved in float64 (a step of ``1 / rate_hz`` lost in the rounding of ``t0``).
+    """
     if t_last < t0:
         return 0
     k = math.floor((t_last - t0) * rate_hz)
     # The product above can round across an integer; settle k on the very expression
     # grid_times evaluates, so offline and live paths agree on the last grid point.
-    while t0 + (k + 1) / rate_hz <= t_last:
-        k += 1
-    while k > 0 and t0 + k / rate_hz > t_last:
-        k -= 1
-    return k + 1
+    for _ in range(_MAX_GRID_CORRECTION + 1):
+        if t0 + (k + 1) / rate_hz <= t_last:
+            k += 1
+        elif k > 0 and t0 + k / rate_hz > t_last:
+            k -= 1
+        else:
+            return k + 1
+    raise ValueError(f"times {t0!r} .. {t_last!r} s are too large for a {rate_hz:g} Hz grid in float64 "
+                     "(one step is lost in their rounding)")
 
 
 def grid_times(t0: float, k_start: int, k_stop: int, rate_hz: float) -> NDArray[np.float64]:

@@ -20,17 +20,19 @@ import json
 import logging
 import os
 import tempfile
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from motionwords.daemon.engine import index_checks
 from motionwords.daemon.engine.index import MotionIndex
+from motionwords.daemon.engine.poses import PoseSet, encode_poses, load_poses
 from motionwords.daemon.engine.vocabularies import Block, VocabularySet
 from motionwords.daemon.engine.vocabulary import Vocabulary
 from motionwords.protocol.errors import IndexFormatError
+from motionwords.protocol.safe_files import read_regular
 
 __all__ = ["FORMAT_NAME", "FORMAT_VERSION", "ARRAYS_FILE", "MANIFEST_FILE", "LoadedIndex",
            "save_index", "load_index"]
@@ -98,6 +100,8 @@ class LoadedIndex:
     clips: tuple[dict[str, Any], ...]
     config: dict[str, Any]
     manifest: dict[str, Any]
+    #: The clips' poses (``poses.npz``) when loaded with ``poses=True`` and the index has them.
+    poses: PoseSet | None = None
 
 
 def tool_version() -> str:
@@ -120,11 +124,13 @@ def save_index(
     clips: list[dict[str, Any]] | tuple[dict[str, Any], ...],
     config: dict[str, Any],
     extra: dict[str, Any] | None = None,
+    poses: PoseSet | None = None,
 ) -> Path:
     """Write a fitted vocabulary and index to the directory ``path`` (created if needed).
 
-    Both files are written to temporary names in the directory and moved into place
-    with ``os.replace``, ``arrays.npz`` first and ``manifest.json`` last. A reader
+    Every file is first written in full to a temporary name in the directory (and
+    fsync'd), then moved into place with ``os.replace``, ``arrays.npz`` first and
+    ``manifest.json`` last. A reader
     therefore sees either the old pair, the new pair, or (after a crash between the
     two moves) a new ``arrays.npz`` whose SHA-256 the old manifest does not match,
     which :func:`load_index` refuses. Existing files are overwritten.
@@ -152,6 +158,10 @@ def save_index(
     ------
     ValueError
         If the model is not fitted or the metadata disagree with it or are not JSON-able.
+    OSError
+        The disk refused (full, read-only): no temporary file is left, and if nothing was
+        replaced yet (the usual case: every byte is written before the first replace) the
+        old index is untouched.
     """
     directory = Path(path)
     if not (vocabulary.is_fitted and index.is_fitted):
@@ -202,44 +212,80 @@ def save_index(
         "config": config,
         "extra": extra,
     }
+    # Optional drawing poses (engine/poses.py), written before the manifest that names them.
+    pose_bytes = None
+    if poses is not None:
+        if poses.n_clips != index.n_clips_:
+            raise ValueError(f"poses hold {poses.n_clips} clips; the index {index.n_clips_}")
+        pose_bytes, manifest["poses"] = encode_poses(poses)
     try:
         manifest_text = json.dumps(manifest, indent=2, allow_nan=False) + "\n"
     except (TypeError, ValueError) as exc:
         raise ValueError(f"index metadata is not JSON-able (clips, config or extra): {exc}") from exc
 
-    directory.mkdir(parents=True, exist_ok=True)
-    _write_atomic(directory / ARRAYS_FILE, npz_bytes)
-    _write_atomic(directory / MANIFEST_FILE, manifest_text.encode("utf-8"))
+    files = [(directory / ARRAYS_FILE, npz_bytes)]
+    if pose_bytes is not None:
+        files.append((directory / manifest["poses"]["file"], pose_bytes))
+    files.append((directory / MANIFEST_FILE, manifest_text.encode("utf-8")))
+    _write_all_atomic(directory, files)
     log.info("saved index %s: %d clips, %d documents, %d words", directory,
              index.n_clips_, index.n_docs_, index.n_words)
     return directory
 
 
-def _write_atomic(target: Path, data: bytes) -> None:
-    """Write ``data`` to a temporary file beside ``target``, fsync, then os.replace."""
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+def _write_all_atomic(directory: Path, files: list[tuple[Path, bytes]]) -> None:
+    """Write every file to a temporary name in ``directory`` (fsync'd), then ``os.replace`` each in order.
+
+    Every byte is on disk before the first replace, so a full disk or a read-only folder
+    fails before anything in place changes; whatever fails, no temporary file is left.
+
+    Raises
+    ------
+    OSError
+        ``strerror`` says what could not be written; ``filename`` is the target.
+    """
+    temps: list[tuple[str, Path]] = []
+    target, n_replaced = directory, 0
     try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        directory.mkdir(parents=True, exist_ok=True)
+        for target, data in files:
+            fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{target.name}.", suffix=".tmp")
+            temps.append((tmp, target))
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+        for tmp, target in temps:
+            os.replace(tmp, target)
+            n_replaced += 1
+    except OSError as exc:
+        done = ("nothing in place was changed" if n_replaced == 0 else
+                f"{n_replaced} file(s) were already replaced: the index is refused until it is written again")
+        raise OSError(exc.errno, f"cannot write the index ({exc.strerror or exc}); {done}", str(target)) from exc
+    finally:
+        for tmp, _ in temps:
+            Path(tmp).unlink(missing_ok=True)
 
 
-def load_index(path: str | os.PathLike[str]) -> LoadedIndex:
+def load_index(path: str | os.PathLike[str], *, poses: bool = False) -> LoadedIndex:
     """Read and validate an index directory written by :func:`save_index`.
 
-    Checks, in order: the manifest parses as a JSON object; format name and
-    version; the SHA-256 of ``arrays.npz``; every array present (and no others)
-    with the recorded and expected dtype and the recorded shape, none an object
-    array; the model parameters; cross-consistency (centroid width equals the
-    number of feature names, one ``n_words`` across centroids, idf, stop list and
-    ``indptr``, ``indptr`` monotone ending at nnz, posting ids below ``n_docs``,
-    ``doc_clip`` below ``n_clips`` which equals the number of clip records, finite
-    values).
+    Checks, in order: both files are regular files of bounded size, opened without
+    blocking (see :mod:`~motionwords.daemon.engine.index_checks` for every bound); the
+    manifest parses as a JSON object; format name and version; the arrays' declared
+    shapes and their total size, before ``arrays.npz`` is read; the SHA-256 of
+    ``arrays.npz``; its members (exactly the format's arrays, uncompressed sizes and
+    ``.npy`` headers agreeing with the manifest before anything is inflated, none an
+    object array); the model parameters and the analysis rate; cross-consistency
+    (centroid width equals the number of feature names, one ``n_words`` across
+    centroids, idf, stop list and ``indptr``, ``indptr`` monotone ending at nnz, posting
+    ids below ``n_docs``, ``doc_clip`` below ``n_clips`` which equals the number of clip
+    records, finite values, idf >= 0, no postings for stop words, spans with
+    ``0 <= start_s <= end_s``); the clip records (ids, labels, durations) by the wire's
+    rules. No path inside the manifest is ever opened. With ``poses=True`` it also
+    reads the optional ``poses.npz``
+    (:func:`~motionwords.daemon.engine.poses.load_poses` checks it the same way) into
+    ``LoadedIndex.poses``; an index without poses loads with ``poses`` None.
 
     Raises
     ------
@@ -252,24 +298,26 @@ def load_index(path: str | os.PathLike[str]) -> LoadedIndex:
     arrays_path = directory / ARRAYS_FILE
     manifest = _read_manifest(manifest_path)
 
-    def fail(message: str, where: Path = manifest_path) -> IndexFormatError:
+    def fail(message: str, where: Path | str = manifest_path) -> IndexFormatError:
         return IndexFormatError(message, path=str(where))
 
-    try:
-        npz_bytes = arrays_path.read_bytes()
-    except OSError as exc:
-        raise fail(f"cannot read the arrays file: {exc.strerror or exc}", arrays_path) from exc
-    digest = hashlib.sha256(npz_bytes).hexdigest()
-    if digest != manifest.get("arrays_sha256"):
-        raise fail(f"SHA-256 is {digest}, the manifest records {manifest.get('arrays_sha256')!r}; "
-                   "the arrays file is corrupt or belongs to another manifest", arrays_path)
     vocab_meta = _section(manifest, "vocabulary", fail)
     index_meta = _section(manifest, "index", fail)
     feature_names = manifest.get("feature_names")
     if not (isinstance(feature_names, list) and all(isinstance(n, str) for n in feature_names)):
         raise fail("'feature_names' must be a list of strings")
     blocks = _blocks(manifest, vocab_meta, len(feature_names), fail)
-    arrays = _read_arrays(npz_bytes, manifest, arrays_path, fail, _array_specs(len(blocks)))
+    specs = _array_specs(len(blocks))
+    declared = index_checks.declared_nbytes(manifest.get("arrays"), specs, fail)
+    try:
+        npz_bytes = read_regular(arrays_path, declared + index_checks.NPZ_OVERHEAD_BYTES * len(specs))
+    except OSError as exc:
+        raise fail(f"cannot read the arrays file: {exc.strerror or exc}", arrays_path) from exc
+    digest = hashlib.sha256(npz_bytes).hexdigest()
+    if digest != manifest.get("arrays_sha256"):
+        raise fail(f"SHA-256 is {digest}, the manifest records {manifest.get('arrays_sha256')!r}; "
+                   "the arrays file is corrupt or belongs to another manifest", arrays_path)
+    arrays = index_checks.read_npz(npz_bytes, manifest["arrays"], specs, fail, str(arrays_path))
 
     clips = manifest.get("clips")
     config = manifest.get("config")
@@ -277,6 +325,8 @@ def load_index(path: str | os.PathLike[str]) -> LoadedIndex:
         raise fail("'clips' must be a list of objects")
     if not isinstance(config, dict):
         raise fail("'config' must be an object")
+    index_checks.check_clips(clips, fail)
+    rate_hz = index_checks.check_rate(index_meta.get("rate_hz"), fail)
 
     prefixes = ["vocabulary_"] + [f"vocabulary{b}_" for b in range(1, len(blocks))]
     for (block, _), prefix in zip(blocks, prefixes):
@@ -299,6 +349,8 @@ def load_index(path: str | os.PathLike[str]) -> LoadedIndex:
     for key, value in (("n_words", n_words), ("n_docs", n_docs)):
         if index_meta.get(key) != value:
             raise fail(f"index {key}={index_meta.get(key)!r} disagrees with the arrays ({value})")
+    index_checks.check_scoring(arrays["index_idf"], arrays["index_stop"], arrays["index_indptr"], fail)
+    index_checks.check_spans(arrays["index_doc_start_s"], arrays["index_doc_end_s"], fail)
 
     try:
         vocabulary = VocabularySet(
@@ -310,21 +362,25 @@ def load_index(path: str | os.PathLike[str]) -> LoadedIndex:
             docs=arrays["index_docs"], weights=arrays["index_weights"],
             doc_clip=arrays["index_doc_clip"], doc_start_s=arrays["index_doc_start_s"],
             doc_end_s=arrays["index_doc_end_s"], n_clips=len(clips),
-            rate_hz=index_meta.get("rate_hz"), stop_share=index_meta.get("stop_share"),
+            rate_hz=rate_hz, stop_share=index_meta.get("stop_share"),
             idf_variant=index_meta.get("idf"),
         )
     except (ValueError, TypeError) as exc:
         raise fail(f"inconsistent index: {exc}") from exc
     log.info("loaded index %s: %d clips, %d documents, %d words (%d stop words)", directory,
              index.n_clips_, index.n_docs_, index.n_words, int(index.stop_.sum()))
+    # Drawing poses are read only on request (the view): the daemon never needs them.
+    pose_set = None
+    if poses and manifest.get("poses") is not None:
+        pose_set = load_poses(directory, manifest["poses"], len(clips))
     return LoadedIndex(vocabulary=vocabulary, index=index, feature_names=tuple(feature_names),
-                       clips=tuple(clips), config=config, manifest=manifest)
+                       clips=tuple(clips), config=config, manifest=manifest, poses=pose_set)
 
 
 def _read_manifest(manifest_path: Path) -> dict[str, Any]:
     """Parse the manifest and check format name and version."""
     try:
-        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+        manifest = json.loads(read_regular(manifest_path, index_checks.MAX_MANIFEST_BYTES).decode("utf-8"))
     except OSError as exc:
         raise IndexFormatError(f"cannot read the manifest: {exc.strerror or exc}",
                                path=str(manifest_path)) from exc
@@ -381,37 +437,3 @@ def _blocks(manifest: dict[str, Any], vocab_meta: dict[str, Any], n_features: in
                        f"{n_features} feature names are listed")
         out.append((block, {k: r.get(k) for k in _PARAMS}))
     return out
-
-
-def _read_arrays(npz_bytes: bytes, manifest: dict[str, Any], arrays_path: Path, fail,
-                 specs: dict[str, tuple[str, str]]) -> dict[str, np.ndarray]:
-    """Load every array of ``specs`` from the (already hashed) npz bytes and check it."""
-    records = manifest.get("arrays")
-    if not isinstance(records, dict) or set(records) != set(specs):
-        raise fail(f"'arrays' must list exactly {sorted(specs)}")
-    arrays: dict[str, np.ndarray] = {}
-    # numpy and zipfile raise many unrelated types on a damaged archive (BadZipFile,
-    # ValueError for pickled objects, OSError/EOFError on truncation): translate them here.
-    try:
-        with np.load(io.BytesIO(npz_bytes), allow_pickle=False) as npz:
-            if set(npz.files) != set(specs):
-                missing = sorted(set(specs) - set(npz.files))
-                unexpected = sorted(set(npz.files) - set(specs))
-                raise fail(f"arrays missing {missing}, unexpected {unexpected}", arrays_path)
-            for key in specs:
-                arrays[key] = npz[key]
-    except IndexFormatError:
-        raise
-    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as exc:
-        raise fail(f"cannot read the arrays: {exc}", arrays_path) from exc
-    for key, (dtype, _) in specs.items():
-        a, record = arrays[key], records[key]
-        if not isinstance(record, dict):
-            raise fail(f"'arrays.{key}' must be an object")
-        if str(a.dtype) != dtype or record.get("dtype") != dtype:
-            raise fail(f"array {key} has dtype {a.dtype} (manifest {record.get('dtype')!r}); "
-                       f"the format requires {dtype}", arrays_path)
-        if record.get("shape") != list(a.shape):
-            raise fail(f"array {key} has shape {list(a.shape)}; the manifest records "
-                       f"{record.get('shape')!r}", arrays_path)
-    return arrays

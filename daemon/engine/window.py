@@ -338,6 +338,23 @@ class WindowScorer:
         """Whether a ranking would be due after pushing ``n_new`` more frames (nothing changes)."""
         return self._n_due > 0 or self._n_boundaries(n_new) > 0
 
+    def use_tables(self, tables: ScoringTables) -> None:
+        """Score the held window against new tables (an index with the same vocabulary).
+
+        The window, the frame count and the hops due stay; the scorer is rebuilt from the
+        window's exact contents against ``tables`` (one resync, O(nnz + n_docs)).
+
+        Raises
+        ------
+        ValueError
+            If ``tables`` has another number of words (another vocabulary).
+        """
+        if tables.n_words != self.scorer.tables.n_words:
+            raise ValueError(f"the new tables have {tables.n_words} words; the window holds words of "
+                             f"{self.scorer.tables.n_words}")
+        self.scorer = IncrementalScorer(tables, resync_every=self.scorer.resync_every, contents=self.window.contents)
+        self.scorer.resync()
+
     def reset(self) -> None:
         """Empty the window and the scorer and restart the frame count."""
         self.window.reset()

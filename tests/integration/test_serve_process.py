@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -29,10 +30,12 @@ def test_sighup_reloads_and_sigterm_exits_zero(demo_index, tmp_path):
         else:
             pytest.fail("the daemon never answered ping")
         proc.send_signal(signal.SIGHUP)
-        # The reload happens at the loop's next turn; a control request after it sees the result.
-        for _ in range(50):
-            if request(control, "ping", timeout_ms=1000).ok:
+        # The index loads off the loop and is swapped in between two messages; the control
+        # status reports the last reload's outcome once it is done.
+        for _ in range(100):
+            if request(control, "status", timeout_ms=1000).result.get("reload") is not None:
                 break
+            time.sleep(0.05)
         proc.send_signal(signal.SIGTERM)
         code = proc.wait(15)
         log = proc.stderr.read()

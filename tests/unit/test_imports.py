@@ -24,8 +24,10 @@ ENGINE = [
     "matching",
     "store",
     "dtw",
+    "poses",
+    "index_checks",
 ]
-PROTOCOL = ["errors", "messages", "wire", "osc", "bvh", "kinematics", "rigs", "limits"]
+PROTOCOL = ["errors", "messages", "wire", "osc", "bvh", "kinematics", "rigs", "limits", "vmc", "safe_files"]
 
 # `threading` itself is not listed: the stdlib's logging imports it.
 NO_SOCKETS = ["zmq", "socket", "multiprocessing", "concurrent.futures", "sklearn", "motionwords.daemon.service"]
@@ -50,10 +52,17 @@ def test_protocol_never_imports_daemon_or_clients(name):
     assert not loaded & set(NO_DAEMON), sorted(loaded & set(NO_DAEMON))
 
 
-@pytest.mark.parametrize("name", ["replay", "schedule", "monitor", "control"])
+@pytest.mark.parametrize("name", ["replay", "schedule", "monitor", "control", "curve"])
 def test_wire_clients_use_protocol_only(name):
     loaded = _loaded_after_import(f"motionwords.clients.{name}")
     assert "motionwords.daemon" not in loaded
+
+
+def test_view_bridge_uses_protocol_only_and_the_view_never_imports_the_service():
+    for name in ("view_bridge", "tag_report"):
+        assert "motionwords.daemon" not in _loaded_after_import(f"motionwords.clients.{name}")
+    loaded = _loaded_after_import("motionwords.clients.view")
+    assert "motionwords.daemon.service" not in loaded and "motionwords.daemon.engine.store" not in loaded
 
 
 def test_tagger_never_imports_the_service():

@@ -41,7 +41,8 @@ def test_one_occurrence_gives_one_start_and_one_end() -> None:
     start, end = events[0][1], events[1][1]
     assert (start.event_id, start.key, start.clip, start.label, start.t_s) == (1, "walk", 3, "walk", 0.875)
     assert start.score == 0.7 and start.duration_s is None  # the score at the decision
-    assert (end.event_id, end.t_s, end.duration_s, end.score) == (1, 2.125, 1.25, 0.9)
+    # The end's score is the key's score at the transition (SPEC 4.3), not the match's peak.
+    assert (end.event_id, end.t_s, end.duration_s, end.score) == (1, 2.125, 1.25, 0.1)
 
 
 def test_noise_between_exit_and_enter_does_not_flicker() -> None:
@@ -102,12 +103,13 @@ def test_after_an_exit_end_a_held_lead_starts_at_once() -> None:
 
 def test_clips_sharing_a_label_are_one_motion() -> None:
     # Clips 3 and 4 (both "walk") alternate as top: the key never changes, so one start;
-    # the end reports the clip that reached the peak (clip 4, 0.9).
+    # the end reports the key's score at the transition: 0, absent from the ranking, with
+    # the clip that last scored for it (clip 4).
     rankings = [[walk(0.8, clip=3 + i % 2 * 1), walk(0.6, clip=4 - i % 2)] for i in range(6)]
     rankings[5] = [walk(0.9, clip=4)]
     events = run(Matcher(PARAMS), rankings + [[]] * 4)
     assert [(e.kind, e.key) for _, e in events] == [("start", "walk"), ("end", "walk")]
-    assert (events[1][1].clip, events[1][1].score) == (4, 0.9)
+    assert (events[1][1].clip, events[1][1].score) == (4, 0.0)
     # The active key's score is its best candidate anywhere in the ranking, 0 when absent:
     # an empty ranking is 0 < exit, so the end comes three steps (0.375 s) after step 6.
     assert events[1][0] == 9

@@ -295,9 +295,13 @@ def test_rank_bundle_slots_default_to_the_results_and_can_truncate():
     assert parsed(osc.rank_bundle(Rank("s", 0, 0.0, 0.0, (), 1.0))) == []
 
 
-def test_phase_is_clipped_to_one():
-    late = Rank("s", 0, 0.0, 0.0, (RankEntry(0, "a", None, 0.5, 3.0, 4.2, 4.0),), 1.0)
-    assert parsed(osc.rank_bundle(late))[2] == ("/mw/s/rank/0/phase", [1.0])
+def test_phase_is_one_at_the_clip_end_and_spans_never_pass_it():
+    # Protocol 1.1: end_s <= clip_duration_s, so phase is in [0, 1] without clipping (1.0 let 4.2 of 4.0 pass).
+    at_end = Rank("s", 0, 0.0, 0.0, (RankEntry(0, "a", None, 0.5, 3.0, 4.0, 4.0),), 1.0)
+    assert parsed(osc.rank_bundle(at_end))[2] == ("/mw/s/rank/0/phase", [1.0])
+    with pytest.raises(DecodeError) as info:
+        RankEntry(0, "a", None, 0.5, 3.0, 4.2, 4.0)
+    assert info.value.reason == "bad_value"
 
 
 def test_rank_bundle_argument_checks():

@@ -206,24 +206,27 @@ def test_unexpected_object_array_injected(saved: Path) -> None:
 
 
 def test_object_array_in_place_of_a_real_one(saved: Path) -> None:
-    # The manifest is edited to agree, so only allow_pickle=False stands in the way.
+    # The manifest still records float32, so the member's .npy header gives it away
+    # before numpy is asked to read it (allow_pickle=False would stop it there too).
     def inject(a: dict) -> None:
         a["index_weights"] = np.array([None] * a["index_weights"].shape[0], dtype=object)
 
-    _rewrite(saved, arrays=inject, manifest=lambda m: m["arrays"]["index_weights"].update(dtype="object"))
-    error = _refused(saved, "cannot read the arrays", "arrays.npz")
-    assert isinstance(error.__cause__, ValueError)
+    _rewrite(saved, arrays=inject)
+    _refused(saved, "index_weights has shape .* dtype object in its .npy header", "arrays.npz")
+    # A manifest edited to agree is refused by the format's dtype table.
+    _rewrite(saved, manifest=lambda m: m["arrays"]["index_weights"].update(dtype="object"))
+    _refused(saved, "index_weights has dtype object in the manifest; the format requires float32", "manifest.json")
 
 
 def test_wrong_dtype_even_when_the_manifest_agrees(saved: Path) -> None:
     _rewrite(saved, arrays=lambda a: a.update(index_docs=a["index_docs"].astype(np.int64)),
              manifest=lambda m: m["arrays"]["index_docs"].update(dtype="int64"))
-    _refused(saved, "index_docs has dtype int64.*requires int32", "arrays.npz")
+    _refused(saved, "index_docs has dtype int64.*requires int32", "manifest.json")
 
 
 def test_dtype_disagreeing_with_the_manifest(saved: Path) -> None:
     _rewrite(saved, manifest=lambda m: m["arrays"]["index_idf"].update(dtype="float32"))
-    _refused(saved, "index_idf has dtype float64", "arrays.npz")
+    _refused(saved, "index_idf has dtype float32 in the manifest; the format requires float64", "manifest.json")
 
 
 def test_shape_disagreeing_with_the_manifest(saved: Path) -> None:
@@ -290,7 +293,7 @@ def test_bad_model_parameters(saved: Path, section: str, key: str, value) -> Non
     def edit(m):
         (m["vocabulary"]["blocks"][0] if section == "block" else m[section]).update({key: value})
     _rewrite(saved, manifest=edit)
-    _refused(saved, "inconsistent index", "manifest.json")
+    _refused(saved, "index.rate_hz must be a number" if key == "rate_hz" else "inconsistent index", "manifest.json")
 
 
 def test_vocabulary_word_count_must_match_the_centroids(saved: Path) -> None:

@@ -86,12 +86,12 @@ def test_sequence_rules_count_gaps_and_refuse_repeats_and_late_frames(engine, wa
 def test_stream_limit_refuses_the_extra_stream_only(engine, wave):
     config = load_config(None, {"limits.max_streams": 2})
     table = StreamTable(engine, config)
-    feed(table, frames_of(wave, "a")[:2])
-    feed(table, frames_of(wave, "b")[:2])
+    feed(table, frames_of(wave, "a")[:3])  # 3 accepted frames (streams.establish_frames) establish a stream
+    feed(table, frames_of(wave, "b")[:3])
     with pytest.raises(LimitExceeded) as info:
         table.handle(frames_of(wave, "c")[0], received_s=0.0)
     assert info.value.reason == "too_many_streams" and set(table.streams) == {"a", "b"}
-    feed(table, frames_of(wave, "a")[2:4])  # the existing streams go on
+    feed(table, frames_of(wave, "a")[3:5])  # the existing streams go on
 
 
 def test_rate_limit_drops_a_flood_but_not_a_normal_stream(engine, wave):

@@ -18,6 +18,9 @@ WIRE = json.loads((VECTORS / "wire_vectors.json").read_text(encoding="utf-8"))
 OSC = json.loads((VECTORS / "osc_vectors.json").read_text(encoding="utf-8"))
 
 
+DECODERS = {"any": wire.decode, "frame": wire.decode_frame, "control": wire.decode_control}
+
+
 def limits_of(case: dict) -> Limits:
     return Limits(**{**WIRE["default_limits"], **case.get("limits", {})})
 
@@ -32,8 +35,9 @@ def test_files_describe_this_protocol_and_these_defaults():
 def test_wire_vector(case):
     parts = [bytes.fromhex(h) for h in case["hex"]]
     if "error" in case:
+        decoder = DECODERS[case.get("decoder", "any")]
         with pytest.raises(errors.ProtocolError) as info:
-            wire.decode(parts, limits_of(case))
+            decoder(parts, limits_of(case))
         assert type(info.value).__name__ == case["error"], str(info.value)
         assert info.value.reason == case["reason"], str(info.value)
         return
@@ -46,7 +50,7 @@ def test_wire_vector(case):
 def test_wire_vectors_cover_every_reason_and_kind():
     assert {c["reason"] for c in WIRE["cases"] if "error" in c} == set(wire.REASONS)
     kinds = {c["decoded"]["type"] for c in WIRE["cases"] if "decoded" in c and c["canonical"]}
-    assert kinds == {"frame", "rank", "event", "status", "request", "reply"}
+    assert kinds == {"frame", "rank", "event", "status", "skeleton", "request", "reply"}
 
 
 @pytest.mark.parametrize("case", OSC["inbound"], ids=lambda c: c["name"])

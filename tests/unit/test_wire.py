@@ -80,7 +80,7 @@ def test_frame_bytes_match_the_hand_written_layout():
     f = Frame("s", 0, 0.5, [[1.0, 2.0, 3.0]], joints=("a",))
     expected = b"".join([
         b"\x89",                                  # fixmap, 9 keys
-        b"\xa1v", b"\xa31.0",                     # "v": "1.0"
+        b"\xa1v", b"\xa31.1",                     # "v": "1.1"
         b"\xa4type", b"\xa5frame",                # "type": "frame"
         b"\xa6stream", b"\xa1s",                  # "stream": "s"
         b"\xa3seq", b"\x00",                      # "seq": positive fixint 0
@@ -238,12 +238,13 @@ def test_unknown_keys_are_ignored_everywhere():
 
 
 def test_type_must_fit_the_channel():
-    refused(parts(payload_map(type="rank")), DecodeError, "bad_topic")
+    # Protocol 1.1: a known type on the wrong topic or socket is wrong_message_type (1.0: bad_topic).
+    refused(parts(payload_map(type="rank")), DecodeError, "wrong_message_type")
     refused(parts(payload_map(type=["frame"])), DecodeError, "unknown_type")  # unhashable, still refused
     refused([wire.encode(ControlRequest("ping"))[0], b""], DecodeError, "bad_topic")  # payload as topic
     with pytest.raises(DecodeError) as info:
         wire.decode_frame(wire.encode(ALL_MESSAGES[2]))
-    assert info.value.reason == "bad_topic"
+    assert info.value.reason == "wrong_message_type"
     assert isinstance(wire.decode_frame(wire.encode(frame())), Frame)
 
 

@@ -26,6 +26,7 @@ from motionwords.protocol.messages import (
     Frame,
     Rank,
     RankEntry,
+    Skeleton,
     Status,
 )
 
@@ -62,6 +63,15 @@ RANK = Rank("stage-1", 41, 12.5, 3.25, (
 ), 2.0)
 EVENT_START = Event("stage-1", "start", 3, 7, "walk_normal_001", "walk", 0.75, 12.5)
 EVENT_END = Event("stage-1", "end", 3, 7, "walk_normal_001", "walk", 0.5, 14.0, duration_s=1.5)
+# A standing pose in body units (the humerus is 1): canonical joints in rigs.CANONICAL_JOINTS order.
+POSE = np.array([
+    [0.0, 3.0, 0.0], [0.0, 5.0, 0.0], [0.0, 5.75, 0.0],                      # root, neck, head
+    [0.5, 3.0, 0.0], [0.5, 1.5, 0.0], [0.5, 0.25, 0.0],                      # l_hip, l_knee, l_ankle
+    [-0.5, 3.0, 0.0], [-0.5, 1.5, 0.0], [-0.5, 0.25, 0.0],                   # r_hip, r_knee, r_ankle
+    [0.75, 4.75, 0.0], [0.75, 3.75, 0.0], [0.75, 2.75, 0.0],                 # l_shoulder, l_elbow, l_wrist
+    [-0.75, 4.75, 0.0], [-0.75, 3.75, 0.0], [-0.75, 2.75, 0.0],              # r_shoulder, r_elbow, r_wrist
+], dtype=np.float32)
+SKELETON = Skeleton("stage-1", 41, 12.5, POSE, body_size=0.25)
 
 
 def hexes(parts) -> list[str]:
@@ -76,10 +86,12 @@ def ok(name, parts, message, comment, canonical, limits=None):
     return case
 
 
-def bad(name, parts, error, reason, comment, limits=None):
+def bad(name, parts, error, reason, comment, limits=None, decoder=None):
     case = {"name": name, "hex": hexes(parts), "error": error, "reason": reason, "comment": comment}
     if limits:
         case["limits"] = limits
+    if decoder:
+        case["decoder"] = decoder  # "frame": wire.decode_frame, "control": wire.decode_control
     return case
 
 
@@ -91,24 +103,35 @@ def wire_cases() -> list[dict]:
         ("frame_skeleton", Frame("cam-2", 0, 0.0, np.arange(9, dtype=np.float32).reshape(3, 3) * 10,
                                  skeleton="rig-a", units="cm"),
          "joints by reference to a skeleton declared with declare_skeleton; up nil = detect"),
-        ("rank", RANK, "two entries, best first; the second has label nil and no clip_duration_s"),
+        ("rank", RANK, "two entries, best first; the second has label nil and clip_duration_s nil (written "
+                       "as nil, since encode writes every key)"),
         ("rank_empty", Rank("stage-1", 42, 12.5, 0.5, (), 2.0), "a ranking may be empty"),
         ("event_start", EVENT_START, "duration_s is nil on start"),
         ("event_end", EVENT_END, "duration_s in seconds on end; same event_id as its start"),
         ("status", Status(12.5, 1, 300, 290, {"bad_shape": 2, "too_large": 1}, "mw-index 1.0 / 0.1.0",
                           "/srv/index", 96), "topic is exactly b'status'"),
         ("request_ping", ControlRequest("ping", {}, 1), "control messages are one frame, no topic"),
-        ("request_set_params", ControlRequest("set_params", {"threshold": 0.5, "top_k": 5}, 2),
-         "args is a map; id is echoed in the reply"),
+        ("request_set_params", ControlRequest("set_params", {"enter": 0.5, "top_k": 5}, 2),
+         "args is a map of get_params keys (1.1 erratum: 1.0 showed 'threshold', not a parameter); id is "
+         "echoed in the reply"),
         ("request_declare_skeleton", ControlRequest("declare_skeleton", {"skeleton": "rig-a",
                                                     "joints": ["hips", "spine", "head"]}, None),
          "id may be nil (REQ clients need no matching)"),
-        ("reply_ok", ControlReply(True, {"streams": ["stage-1"]}, None, 1), "error is nil when ok"),
-        ("reply_error", ControlReply(False, None, "unknown command 'fly'", 9), "result nil, error set"),
+        ("reply_ok", ControlReply(True, [{"stream": "stage-1", "frames": 300, "joints": 15, "rig": "mixamo",
+                                          "up": "y", "last_seq": 299, "last_t": 9.966}], None, 1),
+         "a list_streams result: an array of maps (1.1 erratum: 1.0 showed a map); error and reason nil when ok"),
+        ("reply_error", ControlReply(False, None, "There is no command 'fly'; the commands are ping, status, "
+                                     "list_streams, list_clips, get_params, set_params, reset_stream, reload, "
+                                     "declare_skeleton.", 9, "unknown_command"),
+         "result nil; error is a sentence for people, reason (1.1) a code for programs"),
+        ("skeleton", SKELETON, "1.1: topic skeleton/<stream>; pos = 15 canonical joints x 3 little-endian float32 "
+                               "(180-byte bin), Y-up, body units; body_size in the sender's units"),
+        ("skeleton_no_body_size", Skeleton("cam-2", 0, 0.0, POSE), "body_size nil: not given"),
     ]:
         cases.append(ok(name, wire.encode(msg), msg, comment, canonical=True))
 
     nested = frame_map(pos=[[0.0, 1.0, 0.0], [0, 1.75, 0.25]])
+    cases += extra_valid_cases(topic)
     cases.append(ok("frame_pos_nested_lists", [topic, pack(nested)], FRAME,
                     "pos as an array of [x, y, z] (ints allowed) is accepted; encode writes bin", False))
     cases.append(ok("future_minor_accepted", [topic, pack(frame_map(v="1.7"))], FRAME,
@@ -135,9 +158,11 @@ def wire_cases() -> list[dict]:
             "frame/<s>, rank/<s>, event/<s> or status"),
         bad("topic_stream_mismatch", [b"frame/stage-2", good], "DecodeError", "bad_topic",
             "the topic's stream id must equal payload stream"),
-        bad("frame_without_topic", [good], "DecodeError", "bad_topic", "frames travel with a topic"),
+        bad("frame_without_topic", [good], "DecodeError", "wrong_message_type",
+            "frames travel with a topic; a one-part message is the control channel (1.1 erratum: 1.0 said bad_topic)"),
         bad("request_with_topic", [b"rank/stage-1", wire.encode(ControlRequest("ping"))[0]], "DecodeError",
-            "bad_topic", "control messages have no topic"),
+            "wrong_message_type", "control messages have no topic; a known type under another kind's topic "
+            "(1.1 erratum: 1.0 said bad_topic)"),
         bad("not_msgpack", [topic, b"\xc1"], "DecodeError", "not_msgpack", "0xc1 is never used by msgpack"),
         bad("truncated", [topic, good[:-5]], "DecodeError", "not_msgpack", "payload cut short"),
         bad("trailing_bytes", [topic, good + b"\x00"], "DecodeError", "not_msgpack",
@@ -192,7 +217,89 @@ def wire_cases() -> list[dict]:
         bad("joints_and_skeleton", [topic, pack(frame_map(skeleton="rig-a"))], "InvalidFrame", "bad_joints",
             "exactly one of joints and skeleton"),
     ]
+    cases += extra_bad_cases(topic)
     return cases
+
+
+def extra_valid_cases(topic: bytes) -> list[dict]:
+    """Protocol 1.1 additions: compatibility, ints for floats, nil, printable and code points."""
+    pose = FRAME.positions
+    cases = [
+        ok("protocol_1_0_accepted", [topic, pack(frame_map(v="1.0"))], FRAME,
+           "the bytes a 1.0 sender writes: same major, accepted", False),
+        ok("frame_ints_for_floats", [topic, pack(frame_map(t=12, pos=[[0, 1, 0], [0, 1.75, 0.25]]))],
+           Frame("stage-1", 41, 12.0, pose, joints=("hips", "head"), up="y"),
+           "t = 12 as a msgpack int where a float is listed (JS encoders write integer-valued floats as "
+           "ints): accepted; decoded shows the number", False),
+        ok("rank_ints_for_floats", [b"rank/stage-1", pack({**wire.to_map(RANK), "t": 12, "latency_ms": 3,
+                                                           "window_s": 2, "results": [
+            {**wire.to_map(RANK)["results"][0], "score": 1, "start_s": 0, "end_s": 2, "clip_duration_s": 4}]})],
+           Rank("stage-1", 41, 12.0, 3.0, (RankEntry(7, "walk_normal_001", "walk", 1.0, 0.0, 2.0, 4.0),), 2.0),
+           "every float field of a rank written as an int", False),
+        ok("nil_is_absent", [topic, pack(frame_map(units=None, up=None))],
+           Frame("stage-1", 41, 12.5, pose, joints=("hips", "head")),
+           "a nil value means the key is absent: units nil = default 'm', up nil = detect", False),
+        ok("joints_nil_beside_skeleton", [topic, pack(frame_map(joints=None, skeleton="rig-a"))],
+           Frame("stage-1", 41, 12.5, pose, skeleton="rig-a", up="y"),
+           "joints nil is joints absent, so skeleton is the one given", False),
+        ok("printable_nbsp_zwsp", [b"frame/st\xc2\xa0age\xe2\x80\x8b1",
+                                   pack(frame_map(stream="st\u00a0age\u200b1", joints=["hips\u00a0l", "head"]))],
+           Frame("st\u00a0age\u200b1", 41, 12.5, pose, joints=("hips\u00a0l", "head"), up="y"),
+           "no-break space U+00A0 (Zs) and zero-width space U+200B (Cf) are printable: only U+0000-U+001F, "
+           "U+007F-U+009F, U+2028, U+2029 and surrogates are not", True),
+        ok("stream_id_128_code_points", [b"frame/" + ("\U0001f600" * 128).encode(),
+                                         pack(frame_map(stream="\U0001f600" * 128))],
+           Frame("\U0001f600" * 128, 41, 12.5, pose, joints=("hips", "head"), up="y"),
+           "128 U+1F600: 128 code points (512 UTF-8 bytes, 256 UTF-16 units) = max_stream_id_len: accepted",
+           True),
+    ]
+    return cases
+
+
+def extra_bad_cases(topic: bytes) -> list[dict]:
+    """Protocol 1.1 additions: the refusals the new rules define."""
+    good = pack(frame_map())
+    stream_129 = "\U0001f600" * 129
+    rank_map = wire.to_map(RANK)
+    return [
+        bad("stream_id_129_code_points", [b"frame/" + stream_129.encode(), pack(frame_map(stream=stream_129))],
+            "LimitExceeded", "too_long", "129 code points > max_stream_id_len = 128 (lengths count code points)"),
+        bad("stream_c1_control", [b"frame/a\xc2\x85b", pack(frame_map(stream="a\u0085b"))], "DecodeError",
+            "bad_value", "U+0085 (a C1 control) is not printable"),
+        bad("stream_line_separator", [b"frame/a\xe2\x80\xa8b", pack(frame_map(stream="a\u2028b"))], "DecodeError",
+            "bad_value", "U+2028 LINE SEPARATOR is not printable"),
+        bad("joint_name_tab", [topic, pack(frame_map(joints=["hips", "he\tad"]))], "InvalidFrame", "bad_joints",
+            "U+0009 in a joint name"),
+        bad("stream_id_empty", [b"frame/", pack(frame_map(stream=""))], "DecodeError", "bad_value",
+            "an empty stream id is bad_value, as on OSC (1.1: the topic frame/ with nothing after it is not "
+            "itself the fault)"),
+        bad("up_empty_string", [topic, pack(frame_map(up=""))], "DecodeError", "bad_value",
+            "on ZeroMQ, detect is nil (or absent); '' is how OSC spells nil, not a ZeroMQ value"),
+        bad("span_past_clip_end", [b"rank/stage-1", pack({**rank_map, "results": [
+            {**rank_map["results"][0], "end_s": 4.000001}]})], "DecodeError", "bad_value",
+            "1.1: end_s <= clip_duration_s when the duration is given"),
+        bad("skeleton_wrong_joint_count", [b"skeleton/stage-1", pack({**wire.to_map(SKELETON),
+                                                                      "pos": pos_bytes(np.zeros((14, 3)))})],
+            "InvalidFrame", "bad_shape", "a skeleton pose has exactly the 15 canonical joints (180 bytes)"),
+        bad("skeleton_nan", [b"skeleton/stage-1", pack({**wire.to_map(SKELETON),
+                                                        "pos": pos_bytes(np.full((15, 3), np.nan))})],
+            "InvalidFrame", "non_finite", "NaN in a skeleton pose"),
+        bad("control_three_parts", [b"", good, b""], "DecodeError", "bad_parts",
+            "decode_control (the daemon's control socket): after the envelope, one part only", decoder="control"),
+        bad("control_payload_and_extra", [wire.encode(ControlRequest("ping"))[0], b"x"], "DecodeError",
+            "bad_parts", "decode_control: two parts whose first is no topic", decoder="control"),
+        bad("control_gets_frame", [topic, good], "DecodeError", "wrong_message_type",
+            "decode_control: a frame, with its topic, sent to the control socket", decoder="control"),
+        bad("control_gets_status", wire.encode(Status(1.0, 0, 0, 0, {}, "", "", 0))[1:], "DecodeError",
+            "wrong_message_type", "decode_control: a status payload alone (one part) is no request",
+            decoder="control"),
+        bad("control_gets_reply", wire.encode(ControlReply(True, "pong", None, 1)), "DecodeError",
+            "wrong_message_type", "decode_control: replies go the other way", decoder="control"),
+        bad("frames_socket_gets_rank", wire.encode(RANK), "DecodeError", "wrong_message_type",
+            "decode_frame (the daemon's frames socket): only frame/<stream> topics", decoder="frame"),
+        bad("frames_socket_one_part", [good], "DecodeError", "bad_parts",
+            "decode_frame: frames are [topic, payload]", decoder="frame"),
+    ]
 
 
 # -- OSC --------------------------------------------------------------------------
@@ -252,6 +359,13 @@ def osc_inbound_cases() -> list[dict]:
                "double coordinates", [FRAME_M, cam]),
         osc_in("nested_bundle", [osc_bundle(osc_bundle(HEADER, HIPS), osc_bundle(HEAD))],
                "nested bundles are flattened in order", [FRAME_M]),
+        osc_in("printable_nbsp_and_empty_units", [osc_bundle(
+            osc_msg("/mw/frame", ("s", "st\u00a0age"), ("i", 41), ("f", 12.5), ("s", ""), ("s", "")), HIPS)],
+               "1.1: a stream id with U+00A0 is printable; units '' and up '' are OSC's nil: 'm' and detect",
+               [Frame("st\u00a0age", 41, 12.5, [[0.0, 1.0, 0.0]], joints=("hips",))]),
+        osc_in("control_character_in_stream", [osc_bundle(
+            osc_msg("/mw/frame", ("s", "st\u0085age"), ("i", 41), ("f", 12.5)), HIPS)],
+               "U+0085 (C1 control) is not printable", error="DecodeError", reason="bad_value"),
         osc_in("not_osc", [b"hello world!"], "neither '/' nor '#bundle'", error="DecodeError",
                reason="osc_parse"),
         osc_in("bundle_negative_size", [osc_bundle() + struct.pack(">i", -4)],
@@ -325,14 +439,92 @@ def osc_outbound_cases() -> list[dict]:
     return out
 
 
+# -- stream sequences (daemon rules) ---------------------------------------------------
+
+MIXAMO = ("Hips", "Neck", "Head", "LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot",
+          "LeftArm", "LeftForeArm", "LeftHand", "RightArm", "RightForeArm", "RightHand")
+BODY = POSE * 0.3  # the standing pose with a 0.3 m humerus: metres
+
+
+def step(seq, t, expect=None, stream="stage-1", received_s=None, joints=MIXAMO, skeleton=None, pos=None, up="y"):
+    frame = Frame(stream, seq, t, BODY if pos is None else pos, joints=None if skeleton else joints,
+                  skeleton=skeleton, up=up)
+    return {"frame": wire.to_json(frame), "received_s": t if received_s is None else received_s,
+            "expect": expect}
+
+
+def run(n, t0=0.0, seq0=0, dt=1 / 30, **kw):
+    return [step(seq0 + i, t0 + i * dt, **kw) for i in range(n)]
+
+
+def stream_case(name, steps, comment, drops=None, counts=None, config=None, limits=None):
+    refused: dict[str, int] = {}
+    for s in steps:
+        if s.get("expect"):
+            refused[s["expect"]] = refused.get(s["expect"], 0) + 1
+    case = {"name": name, "comment": comment, "steps": steps, "drops": drops if drops is not None else refused,
+            "counts": counts or {}}
+    if config:
+        case["config"] = config
+    if limits:
+        case["limits"] = limits
+    return case
+
+
+def stream_cases() -> list[dict]:
+    """Frame sequences and the drop counters (and counts) they must move: SPEC 7.2 and 7.3."""
+    dt = 1 / 30
+    return [
+        stream_case("accepted", run(5), "five frames in order: nothing dropped, one stream opened",
+                    counts={"frames_lost": 0, "streams_opened": 1}),
+        stream_case("duplicate_seq", [*run(3), step(2, 3 * dt, "duplicate_seq")],
+                    "the same seq twice in a row"),
+        stream_case("out_of_order", [*run(4), step(1, 4 * dt, "out_of_order")],
+                    "a seq below the last one, not 0, with the clock going on: out of order"),
+        stream_case("restart_at_seq_0", [*run(4), step(0, 4 * dt)],
+                    "seq 0 again is a sender restart, not out_of_order: the stream starts over",
+                    counts={"stream_restarts": 1}),
+        stream_case("time_not_increasing", [*run(3), step(3, 2 * dt, "time_not_increasing")],
+                    "t equal to the previous frame's (seq rising)"),
+        stream_case("time_out_of_range", [step(0, 1e10, "time_out_of_range")],
+                    "|t| beyond 2^32 s: float64 cannot resolve the analysis grid there"),
+        stream_case("seq_gap", [*run(2), step(5, 2 * dt)],
+                    "seq 2, 3, 4 never arrived: seq_gap 3", drops={"seq_gap": 3}, counts={"frames_lost": 3}),
+        stream_case("refused_frames_are_no_gap", [*run(3), step(3, 2 * dt, "time_not_increasing"), step(4, 3 * dt)],
+                    "seq 3 arrived and was refused: counted as time_not_increasing, not again as a gap",
+                    drops={"time_not_increasing": 1, "seq_gap": 0}, counts={"frames_lost": 0}),
+        stream_case("unknown_skeleton", [step(0, 0.0, "unknown_skeleton", skeleton="rig-x")],
+                    "skeleton names an id never declared"),
+        stream_case("declared_skeleton", [{"declare": {"skeleton": "rig-a", "joints": list(MIXAMO)}},
+                                          step(0, 0.0, skeleton="rig-a"), step(1, dt, skeleton="rig-a")],
+                    "after declare_skeleton, frames may name the skeleton instead of their joints"),
+        stream_case("rig_unmapped", [step(0, 0.0, "rig_unmapped", joints=tuple(f"j{i}" for i in range(15)))],
+                    "15 joints no naming scheme knows"),
+        stream_case("degenerate_pose", [step(0, 0.0, "degenerate_pose", pos=np.zeros((15, 3), np.float32), up=None)],
+                    "every joint at the origin and up nil: no up axis to detect (1.0 counted it as internal)"),
+        stream_case("rate_limited", [*run(10, received_s=0.0), step(10, 10 * dt, "rate_limited", received_s=0.0),
+                                     step(11, 11 * dt, "rate_limited", received_s=0.0)],
+                    "all 12 frames arrive at once with streams.max_frame_rate_hz = 20: the burst is "
+                    "max(10, 0.5 s x 20) = 10 frames, the 11th and 12th are refused",
+                    drops={"rate_limited": 2}, config={"streams.max_frame_rate_hz": 20.0}),
+        stream_case("too_many_streams", [*run(3), step(0, 3 * dt, "too_many_streams", stream="stage-2")],
+                    "max_streams = 1 and stage-1 is established (streams.establish_frames = 3 frames): a "
+                    "new stream is refused, the established one goes on",
+                    config={"streams.establish_frames": 3}, limits={"max_streams": 1}),
+    ]
+
+
 def main() -> None:
     limits = {f: getattr(DEFAULT_LIMITS, f) for f in DEFAULT_LIMITS.__dataclass_fields__}
     wire_doc = {
         "format": "motionwords-wire-vectors", "protocol_version": PROTOCOL_VERSION,
         "about": "ZeroMQ multipart messages. hex: the parts, in order. Decode each with the default limits "
-                 "overridden by the case's 'limits'. 'decoded' is the message as JSON (no 'v'; pos as "
-                 "nested lists); 'canonical' cases must also re-encode to exactly these bytes. Refused "
-                 "cases give the error class and reason.",
+                 "overridden by the case's 'limits', with wire.decode, or with the daemon's socket decoders "
+                 "when 'decoder' is 'frame' (decode_frame) or 'control' (decode_control). 'decoded' is the "
+                 "message in a normalised JSON form: the payload map as encode writes it (every key, defaults "
+                 "filled in, nil as null, unknown keys removed, ints given for floats shown as numbers), "
+                 "without 'v', pos as nested lists of float32 values; 'canonical' cases must also re-encode "
+                 "to exactly these bytes. Refused cases give the error class and reason.",
         "default_limits": limits, "cases": wire_cases(),
     }
     osc_doc = {
@@ -344,7 +536,18 @@ def main() -> None:
                  "is each datagram parsed back as [address, args].",
         "default_limits": limits, "inbound": osc_inbound_cases(), "outbound": osc_outbound_cases(),
     }
-    for name, doc in (("wire_vectors.json", wire_doc), ("osc_vectors.json", osc_doc)):
+    stream_doc = {
+        "format": "motionwords-stream-vectors", "protocol_version": PROTOCOL_VERSION,
+        "about": "Daemon rules (SPEC 7.2, 7.3). Each case starts from a fresh daemon with the default "
+                 "configuration changed by 'config' (dotted keys) and 'limits'. Run 'steps' in order: "
+                 "'declare' is the declare_skeleton command; 'frame' (decoded form, as in wire vectors) "
+                 "arrives at 'received_s' seconds and is accepted ('expect' null) or refused with the drop "
+                 "reason 'expect'. After the last step, status.drops must hold 'drops' (per reason; "
+                 "absent reasons unchanged from 0 unless refused by a step) and the status counts 'counts'.",
+        "default_limits": limits, "cases": stream_cases(),
+    }
+    for name, doc in (("wire_vectors.json", wire_doc), ("osc_vectors.json", osc_doc),
+                      ("stream_vectors.json", stream_doc)):
         (HERE / name).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
         print(f"wrote {HERE / name}")
 

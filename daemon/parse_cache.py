@@ -1,0 +1,110 @@
+"""The build's parse cache: one ``.npz`` per parsed BVH file, written atomically, checked on every read.
+
+``motionwords build`` (and ``query``, ``eval``) keep each file's parsed and rig-mapped
+positions under a key made of the file's SHA-256 and the settings that change them (see
+``build._cache_key``), so a rebuild with other vocabulary settings never parses again.
+This module only stores and fetches entries:
+
+* :func:`write_entry` writes to a temporary file in the cache folder, ``fsync``\\ s it and
+  moves it into place with ``os.replace``. Any ``OSError`` (disk full, read-only folder)
+  removes the temporary file and is logged as a WARNING: a cache that cannot be written
+  never fails a build, the clip is simply used uncached.
+* :func:`read_entry` trusts nothing: the entry must be a regular file of bounded size
+  whose archive is intact (the zip directory at its end catches truncation, each member's
+  CRC-32 catches torn or flipped bytes) and whose arrays have exactly the keys, dtypes and
+  shapes written here. A bad entry is deleted, logged, and reported as a miss, so the
+  caller parses the file again: the cache never serves a torn entry.
+
+No pickle (``allow_pickle=False``); nothing here opens a socket.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from motionwords.protocol.rigs import CANONICAL_JOINTS
+from motionwords.protocol.safe_files import read_regular
+
+__all__ = ["MAX_ENTRY_BYTES", "read_entry", "write_entry"]
+
+log = logging.getLogger(__name__)
+
+#: Largest cache entry read, bytes (float32 positions of 6 hours at 1 kHz stay below this).
+MAX_ENTRY_BYTES = 4 << 30
+#: Entry keys -> numpy dtype kind and number of dimensions.
+_KEYS = {"positions": ("f", 3), "frame_time_s": ("f", 0), "rig": ("U", 0), "up": ("U", 0),
+         "n_source_frames": ("i", 0)}
+
+
+def write_entry(path: str | os.PathLike[str], arrays: dict[str, Any]) -> bool:
+    """Store ``arrays`` at ``path`` atomically; False (and a WARNING) if the disk refused.
+
+    Parameters
+    ----------
+    path : path-like
+        The entry's file; its folder is created if needed.
+    arrays : dict
+        ``positions`` float32 (n_frames, 15, 3), ``frame_time_s`` float64, ``rig`` and
+        ``up`` str, ``n_source_frames`` int64.
+    """
+    target = Path(path)
+    tmp: str | None = None
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+        return True
+    except OSError as exc:
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        log.warning("parse cache: cannot write %s (%s); the clip is used uncached", target, exc.strerror or exc)
+        return False
+
+
+def read_entry(path: str | os.PathLike[str]) -> dict[str, np.ndarray] | None:
+    """The arrays of the entry at ``path``, or None when it is absent or not intact (then deleted)."""
+    target = Path(path)
+    if not target.exists():
+        return None
+    try:
+        data = read_regular(target, MAX_ENTRY_BYTES)
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            if set(npz.files) != set(_KEYS):
+                raise ValueError(f"holds {sorted(npz.files)}; expected {sorted(_KEYS)}")
+            arrays = {k: npz[k] for k in _KEYS}
+        _check(arrays)
+        return arrays
+    except (OSError, EOFError, ValueError, KeyError, NotImplementedError, RuntimeError, zipfile.BadZipFile) as exc:
+        log.warning("parse cache: entry %s is damaged (%s); deleting it and parsing the file again", target, exc)
+        with contextlib.suppress(OSError):
+            target.unlink()
+        return None
+
+
+def _check(arrays: dict[str, np.ndarray]) -> None:
+    for key, (kind, ndim) in _KEYS.items():
+        a = arrays[key]
+        if a.dtype.kind != kind or a.ndim != ndim:
+            raise ValueError(f"{key} is {a.dtype} with {a.ndim} dimension(s)")
+    positions = arrays["positions"]
+    if positions.shape[1:] != (len(CANONICAL_JOINTS), 3) or not np.isfinite(positions).all():
+        raise ValueError(f"positions must be finite (n_frames, 15, 3); got {positions.shape}")
+    if int(arrays["n_source_frames"]) != positions.shape[0]:
+        raise ValueError(f"n_source_frames {int(arrays['n_source_frames'])} != {positions.shape[0]} positions")
+    frame_time_s = float(arrays["frame_time_s"])
+    if not (np.isfinite(frame_time_s) and frame_time_s > 0):
+        raise ValueError(f"frame_time_s must be finite and > 0; got {frame_time_s!r}")
