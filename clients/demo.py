@@ -19,6 +19,7 @@ import tempfile
 import threading
 import time
 from collections import Counter, defaultdict, deque
+from collections.abc import MutableSequence
 from pathlib import Path
 
 from motionwords.clients import synth
@@ -78,7 +79,7 @@ def run_demo(*, workdir: str | None = None, n_variations: int = 4, n_performers:
     if not 1 <= n_performers <= len(synth.ACTIONS):
         raise MotionwordsError(f"--performers must be in 1..{len(synth.ACTIONS)}, got {n_performers}")
     tmp = None if workdir else tempfile.mkdtemp(prefix="mw-demo-")
-    root = Path(workdir or tmp)
+    root = Path(tmp) if tmp is not None else Path(str(workdir))
     t_start = time.perf_counter()
     try:
         library, queries, index = root / "library", root / "queries", root / "index"
@@ -155,9 +156,12 @@ def _wait_ready(daemon: subprocess.Popen, control: str) -> None:
 
 
 def _replay_and_watch(sources, endpoints, speed, out, stop: threading.Event | None = None,
-                      ) -> tuple[dict[str, list[Rank]], list[Event]]:
+                      ) -> tuple[dict[str, MutableSequence[Rank]], list[Event]]:
     # A demo watched on the page may run for hours: keep only its recent rankings then.
-    ranks: dict[str, list[Rank]] = defaultdict(list if stop is None else lambda: deque(maxlen=3000))
+    def new_ranks() -> MutableSequence[Rank]:
+        return [] if stop is None else deque(maxlen=3000)
+
+    ranks: dict[str, MutableSequence[Rank]] = defaultdict(new_ranks)
     events: list[Event] = []
     done = threading.Event()
     errors: list[BaseException] = []
@@ -210,7 +214,7 @@ def _replay_and_watch(sources, endpoints, speed, out, stop: threading.Event | No
     return ranks, events
 
 
-def _report(truth: dict[str, str], ranks: dict[str, list[Rank]], events: list[Event], out) -> int:
+def _report(truth: dict[str, str], ranks: dict[str, MutableSequence[Rank]], events: list[Event], out) -> int:
     print("[demo] summary (share of rankings whose top-1 label is the performer's action):", file=out)
     n_right = 0
     for stream, action in sorted(truth.items()):
@@ -218,7 +222,7 @@ def _report(truth: dict[str, str], ranks: dict[str, list[Rank]], events: list[Ev
         n = sum(tops.values())
         majority = tops.most_common(1)[0][0] if tops else None
         share = tops.get(action, 0) / n if n else 0.0
-        starts = [e.label for e in events if e.stream == stream and e.kind == "start"]
+        starts = [e.label or e.name for e in events if e.stream == stream and e.kind == "start"]
         ok = majority == action
         n_right += ok
         print(f"        {stream:<20} truth {action:<6} top-1 {majority or '-':<6} {share:5.0%} of {n:3d} "

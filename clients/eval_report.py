@@ -26,6 +26,11 @@ def _vocabularies(b: dict[str, Any]) -> str:
     return text
 
 
+def _name_width(names: Any) -> int:
+    """Width of a column of names: the longest plus a two-space gap, at least 14."""
+    return max([14, *(len(str(name)) + 2 for name in names)])
+
+
 def format_report(result: dict[str, Any], n_confusions: int = 3) -> str:
     """The readable table of a :func:`run_eval` result (ends with a newline)."""
     vsm, dtw = result["vsm"], result.get("dtw")
@@ -44,19 +49,24 @@ def format_report(result: dict[str, Any], n_confusions: int = 3) -> str:
         s = dtw["settings"]
         lines.append(f"dtw: band {s['band']}, step {s['step']} ({result['rate_hz'] / s['step']:g} Hz),"
                      f" {s['scaling']}, ranked by {s['normalise']}, {s['implementation']}")
-    head = f"{'category':<14}{'clips':>6}" + "".join(f"{'AP ' + m:>9}" for m, _ in methods) + "".join(
+    # The name column is as wide as the longest category (at least 14) plus a gap, so a
+    # long name never runs into the number beside it.
+    cat_w = _name_width(vsm["per_category_ap"])
+    label_w = cat_w + 6
+    head = f"{'category':<{cat_w}}{'clips':>6}" + "".join(f"{'AP ' + m:>9}" for m, _ in methods) + "".join(
         f"{'P@10 ' + m:>10}" for m, _ in methods)
     lines += ["", head, "-" * len(head)]
     for cat in vsm["per_category_ap"]:
-        lines.append(f"{cat:<14}{result['categories'].get(cat, 0):>6}"
+        lines.append(f"{cat:<{cat_w}}{result['categories'].get(cat, 0):>6}"
                      + "".join(f"{r['per_category_ap'].get(cat, math.nan):>9.3f}" for _, r in methods)
                      + "".join(f"{r['per_category_p_at_10'].get(cat, math.nan):>10.3f}" for _, r in methods))
     lines.append("-" * len(head))
-    lines.append(f"{'MAP':<20}" + "".join(f"{r['map']:>9.3f}" for _, r in methods))
-    lines.append(f"{'P@10':<20}" + "".join(f"{r['p_at_10']:>9.3f}" for _, r in methods))
-    lines.append(f"{'chance (MAP)':<20}{vsm['chance']:>9.3f}")
-    lines.append(f"{'query median (us)':<20}" + "".join(f"{r['query_us']['median']:>9.0f}" for _, r in methods))
-    lines.append(f"{'query p95 (us)':<20}" + "".join(f"{r['query_us']['p95']:>9.0f}" for _, r in methods))
+    lines.append(f"{'MAP':<{label_w}}" + "".join(f"{r['map']:>9.3f}" for _, r in methods))
+    lines.append(f"{'P@10':<{label_w}}" + "".join(f"{r['p_at_10']:>9.3f}" for _, r in methods))
+    lines.append(f"{'chance (MAP)':<{label_w}}{vsm['chance']:>9.3f}")
+    lines.append(f"{'query median (us)':<{label_w}}"
+                 + "".join(f"{r['query_us']['median']:>9.0f}" for _, r in methods))
+    lines.append(f"{'query p95 (us)':<{label_w}}" + "".join(f"{r['query_us']['p95']:>9.0f}" for _, r in methods))
     if dtw:
         lines.append(f"DTW / VSM median query time: {result['dtw_vsm_time_ratio']:.0f}x")
     for m, r in methods:
@@ -65,9 +75,11 @@ def format_report(result: dict[str, Any], n_confusions: int = 3) -> str:
     for m, r in methods:
         em = r["error_matrix"]
         lines += ["", f"{m}: top-{em['k']} results of each query category, by result category (top {n_confusions})"]
+        row_w = _name_width(em["rows"])
         for row, share in zip(em["rows"], em["share"]):
             best = np.argsort(share, kind="stable")[::-1][:n_confusions]
-            lines.append(f"  {row:<14}" + "  ".join(f"{em['cols'][j]} {share[j]:.2f}" for j in best if share[j] > 0))
+            cells = (f"{em['cols'][j]} {share[j]:.2f}" for j in best if share[j] > 0)
+            lines.append(f"  {row:<{row_w}}" + "  ".join(cells))
     if result.get("plots"):
         lines += ["", "plots: " + ", ".join(result["plots"])]
     elif result.get("plots_note"):

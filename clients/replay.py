@@ -165,9 +165,10 @@ class _OscSender:
     def __init__(self, destination: str | tuple[str, int]) -> None:
         host, port = parse_host_port(destination) if isinstance(destination, str) else destination
         try:
-            family, _, _, _, self.address = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+            family, _, _, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
         except socket.gaierror as exc:
             raise MotionwordsError(f"cannot resolve OSC destination {host!r}: {exc}") from exc
+        self.address: tuple[str, int] | tuple[str, int, int, int] | tuple[int, bytes] = address
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
         self.endpoint = f"udp://{host}:{port}"
         self.n_errors = 0
@@ -258,6 +259,7 @@ class Replayer:
         return stats
 
     def _ping(self) -> None:
+        assert self.control is not None  # run() pings only when a control endpoint is given
         ctx = self.context or zmq.Context()  # not Context.instance(): leave no global context behind
         try:
             reply = request(self.control, "ping", timeout_ms=self.control_timeout_ms, context=ctx, curve=self.curve)

@@ -139,7 +139,7 @@ def mean_average_precision(aps: ArrayLike) -> float:
 
 def top_k_error_matrix(
     query_labels: Sequence[str],
-    ranked_labels: Sequence[Sequence[str | None]],
+    ranked_labels: Sequence[Sequence[str | None] | NDArray[np.object_]],
     k: int = 10,
     categories: Sequence[str] | None = None,
 ) -> tuple[list[str], list[str], NDArray[np.float64]]:

@@ -4,6 +4,11 @@ from __future__ import annotations
 
 import signal
 import threading
+from collections.abc import Callable
+from types import FrameType
+from typing import Any
+
+_Handler = Callable[[int, FrameType | None], Any] | int | None
 
 __all__ = ["stop_on_signals"]
 
@@ -13,7 +18,7 @@ class stop_on_signals:  # noqa: N801 - used as a context manager, reads like a f
 
     def __init__(self, stop: threading.Event) -> None:
         self.stop = stop
-        self.saved: dict[int, object] = {}
+        self.saved: dict[int, _Handler] = {}
 
     def __enter__(self) -> None:
         if threading.current_thread() is threading.main_thread():

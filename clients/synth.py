@@ -165,7 +165,7 @@ def _skeleton(size: float) -> Skeleton:
     return Skeleton(
         names=JOINT_NAMES, parents=_PARENTS.copy(), offsets=offsets,
         channels=(ROOT_CHANNELS,) + (ROT_CHANNELS,) * (len(JOINT_NAMES) - 1),
-        end_sites=tuple((_IDX[j], tuple(float(v) * size for v in o)) for j, o in _END_SITES))
+        end_sites=tuple((_IDX[j], (float(o[0]) * size, float(o[1]) * size, float(o[2]) * size)) for j, o in _END_SITES))
 
 
 # --- kinematics glossary: R local rotation (n, 3, 3), G global rotation, P position.
@@ -398,7 +398,7 @@ def write_library(out_dir: str | os.PathLike[str], specs: Sequence[ClipSpec], *,
     counts: dict[str, int] = {}
     files: dict[Path, str] = {}
     motions: dict[Path, Motion] = {}
-    rows = [LABEL_COLUMNS]
+    rows: list[tuple[str, ...]] = [LABEL_COLUMNS]
     for spec in specs:
         i = counts[spec.action] = counts.get(spec.action, -1) + 1
         path = out / f"{spec.action}_{i}.bvh"

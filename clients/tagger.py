@@ -22,9 +22,9 @@ import json
 import os
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Sequence
 
 from motionwords.clients.schedule import Source, load_sources
 from motionwords.protocol.errors import MotionwordsError

@@ -369,7 +369,7 @@ def _require_websockets() -> None:
                                "pip install 'motionwords[view]'") from exc
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _web_file(name: str) -> bytes:
     return (importlib.resources.files("motionwords.clients") / "web" / name).read_bytes()
 

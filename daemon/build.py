@@ -17,9 +17,10 @@ import math
 import os
 import sys
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, TextIO
+from typing import Any, TextIO
 
 import numpy as np
 
@@ -500,8 +501,9 @@ def build_index(
     vocabulary, index, _ = fit_engine(clips, config)
     t2 = time.perf_counter()
     poses = None
-    if config.pose_rate_hz and all(c.poses is not None for c in clips):
-        poses = PoseSet.from_clips([c.poses for c in clips], config.pose_rate_hz)
+    clip_poses = [c.poses for c in clips if c.poses is not None]
+    if config.pose_rate_hz and len(clip_poses) == len(clips):
+        poses = PoseSet.from_clips(clip_poses, config.pose_rate_hz)
     save_index(out_dir, vocabulary, index, feature_names=list(FEATURE_NAMES),
                clips=[c.describe(config.rate_hz) for c in clips], config=config_to_dict(config), poses=poses)
     t3 = time.perf_counter()

@@ -14,8 +14,8 @@ import importlib
 import json
 import logging
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from motionwords.protocol.errors import MotionwordsError
 
@@ -98,7 +98,6 @@ def _add_query(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--top", type=int, default=10, metavar="K", help="results per query (default 10)")
     p.add_argument("--exclude-self", action="store_true",
                    help="leave out library clips with the query file's content (leave-one-out)")
-    p.add_argument("--json", action="store_true", help="JSON lines (the default output; kept for scripts)")
     p.set_defaults(func=_cmd_query)
 
 

@@ -55,9 +55,9 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: Control commands that change the daemon; refused when ``security.control_read_only``.
-#: ``declare_skeleton`` is among them: it fills a table of the daemon (senders of a
-#: read-only deployment send joint names in each frame instead).
-MUTATING_COMMANDS = frozenset({"reload", "set_params", "reset_stream", "declare_skeleton"})
+#: ``declare_skeleton`` and ``forget_skeleton`` are among them: they change a table of the
+#: daemon (senders of a read-only deployment send joint names in each frame instead).
+MUTATING_COMMANDS = frozenset({"reload", "set_params", "reset_stream", "declare_skeleton", "forget_skeleton"})
 #: What a read-only control channel still answers.
 READ_ONLY_COMMANDS = ("ping", "status", "list_streams", "list_clips", "get_params")
 #: Drop reasons counted here: a control command refused as read-only, an OSC datagram from a

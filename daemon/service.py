@@ -196,7 +196,7 @@ class Service:
             except OSError as exc:
                 raise BindError("osc.listen", cfg.osc.listen, exc) from exc
             sock.setblocking(False)
-            self.endpoints["osc"] = "%s:%d" % sock.getsockname()[:2]
+            self.endpoints["osc"] = "{}:{}".format(*sock.getsockname()[:2])
         if self._vmc is not None:
             host, port = _host_port(cfg.vmc.listen)
             vmc_sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
@@ -207,7 +207,7 @@ class Service:
             except OSError as exc:
                 raise BindError("vmc.listen", cfg.vmc.listen, exc) from exc
             vmc_sock.setblocking(False)
-            self.endpoints["vmc"] = "%s:%d" % vmc_sock.getsockname()[:2]
+            self.endpoints["vmc"] = "{}:{}".format(*vmc_sock.getsockname()[:2])
         self._osc_out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._osc_destinations = [_host_port(d) for d in cfg.osc.destinations]
 
@@ -327,8 +327,8 @@ class Service:
             self.drops["internal"] += len(group) - 1  # every frame of the group is lost
             self._count_error(exc)
             return
-        for exc in errors:
-            self._count_error(exc)
+        for error in errors:
+            self._count_error(error)
         self._publish(out, (f.stream for f, _ in group))
 
     def _drain_osc(self) -> None:
@@ -582,6 +582,7 @@ class Service:
         # The very rules (and reasons) a frame carrying these names would be refused with.
         sk = args.get("skeleton")
         joints = validate_skeleton(sk, args.get("joints"), self.limits)
+        assert isinstance(sk, str)  # validate_skeleton refused anything else
         limit = 4 * self.limits.max_streams
         if sk not in self.table.skeletons and len(self.table.skeletons) >= limit:
             raise ControlError(f"{limit} skeletons are declared already (4 x limits.max_streams); "
@@ -679,8 +680,8 @@ def _params_from(p: LiveParams, args: dict[str, Any]) -> LiveParams:
             raise ControlError(f"set_params: {k} must be a finite number; got {v!r:.60}")
     if "top_k" in args and (isinstance(args["top_k"], float) and not args["top_k"].is_integer()):
         raise ControlError(f"set_params: top_k must be a whole number; got {args['top_k']!r}")
-    window_args = {k: (int(v) if k == "top_k" else float(v)) for k, v in args.items()
-                   if k in ("window_s", "hop_s", "top_k", "min_fill")}
+    window_args: dict[str, Any] = {k: (int(v) if k == "top_k" else float(v)) for k, v in args.items()
+                                   if k in ("window_s", "hop_s", "top_k", "min_fill")}
     match_keys = {f.name for f in dataclasses.fields(p.match)}
     match_args = {k: float(v) for k, v in args.items() if k in match_keys}
     return LiveParams(window=replace(p.window, **window_args), match=replace(p.match, **match_args))
@@ -723,10 +724,13 @@ def run_forever(config: Config, index_path: str | Path) -> int:
     """
     logging.getLogger().setLevel(config.service.log_level)
     service = Service(config, index_path)
-    previous = {}
+    previous: dict[signal.Signals, Any] = {}  # the handlers to put back (signal.signal's return value)
     for sig, handler in ((signal.SIGTERM, service.request_stop), (signal.SIGINT, service.request_stop),
                          (signal.SIGHUP, service.request_reload)):
-        previous[sig] = signal.signal(sig, lambda _s, _f, h=handler: h())
+        def on_signal(_signum: int, _frame: object, action: Callable[[], None] = handler) -> None:
+            action()
+
+        previous[sig] = signal.signal(sig, on_signal)
     try:
         service.run()
     except BindError as exc:
@@ -736,8 +740,8 @@ def run_forever(config: Config, index_path: str | Path) -> int:
         log.critical("the service loop died; exiting", exc_info=True)
         return 1
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
     log.info("stopped: %d frames in, %d rankings and %d events out", service.frames_in,
              service.ranks_out, service.events_out)
     return 0

@@ -48,6 +48,9 @@ CLOCK_STEP_S = 0.5
 #: Consecutive frames refused as time_not_increasing (seq rising) after which the stream
 #: restarts at the next such frame: a clock stepped back by less than CLOCK_STEP_S.
 MAX_TIME_REFUSALS = 8
+#: Consecutive frames refused as out_of_order, their seq and t rising among themselves,
+#: after which the stream restarts at the next such frame (a renumbered sender).
+MAX_ORDER_REFUSALS = 8
 #: A candidate stream (not yet established) silent for longer than this may make room
 #: for a new id (see StreamTable._admit), seconds.
 CANDIDATE_GRACE_S = 0.5
@@ -75,6 +78,10 @@ class _StreamSlot:
     #: only established streams count against ``limits.max_streams``.
     established: bool = False
     n_time_refusals: int = 0
+    #: Consecutive frames refused as out_of_order whose seq and t rose among themselves,
+    #: and the last of them (seq, t): a sender that restarted without going back to 0.
+    n_order_refusals: int = 0
+    last_order_refusal: tuple[int, float] | None = None
 
 
 class StreamTable:
@@ -217,11 +224,12 @@ class StreamTable:
         if frame.joints is not None:
             joints = tuple(frame.joints)
         else:
-            joints = self.skeletons.get(frame.skeleton or "")
-            if joints is None:
+            declared = self.skeletons.get(frame.skeleton or "")
+            if declared is None:
                 raise InvalidFrame(f"frame for stream '{frame.stream}' names skeleton '{frame.skeleton}', "
                                    "which was never declared (control command declare_skeleton)",
                                    reason="unknown_skeleton")
+            joints = declared
         if len(joints) != frame.positions.shape[0]:
             raise InvalidFrame(f"frame for stream '{frame.stream}' has {frame.positions.shape[0]} positions "
                                f"for {len(joints)} joints", reason="bad_shape")
@@ -312,7 +320,7 @@ class StreamTable:
             stepped_back = frame.t < p.last_t - CLOCK_STEP_S
             if frame.seq < p.last_seq:
                 # A sender that restarted counts from 0 again, or its clock jumped back.
-                if frame.seq == 0 or stepped_back:
+                if frame.seq == 0 or stepped_back or self._renumbered(slot, frame):
                     restart = "stream_restarts"
                 else:
                     raise InvalidFrame(f"stream '{frame.stream}' seq {frame.seq} arrived after {p.last_seq}",
@@ -347,8 +355,26 @@ class StreamTable:
         elif gap > 0:
             self.counts["frames_lost"] += gap
         slot.n_time_refusals = 0
+        slot.n_order_refusals, slot.last_order_refusal = 0, None
         p.last_seq, p.last_t = frame.seq, frame.t
         slot.n_frames += 1
+
+    @staticmethod
+    def _renumbered(slot: _StreamSlot, frame: Frame) -> bool:
+        """Whether this out-of-order frame is the MAX_ORDER_REFUSALS-th in a row of a renumbered sender.
+
+        A sender that restarts from a seq above 0 (its first frames lost on a fresh PUB, or
+        counting from 1) while its clock goes on would otherwise be refused until its seq
+        passes the old one: minutes at 120 Hz. Frames whose seq and t rise among themselves
+        are a new sequence; after MAX_ORDER_REFUSALS of them in a row the stream restarts.
+        """
+        last = slot.last_order_refusal
+        if last is not None and frame.seq > last[0] and frame.t > last[1]:
+            slot.n_order_refusals += 1
+        else:
+            slot.n_order_refusals = 1
+        slot.last_order_refusal = (frame.seq, frame.t)
+        return slot.n_order_refusals >= MAX_ORDER_REFUSALS
 
     @staticmethod
     def _queue_reset(n: int, p: StreamPipeline, t_s: float, ops: list[list]) -> None:

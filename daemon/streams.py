@@ -24,11 +24,13 @@ from numpy.typing import NDArray
 
 from motionwords.daemon.config import Config, WindowConfig, build_config_from_index
 from motionwords.daemon.engine.features import FEATURE_NAMES, N_JOINTS
+from motionwords.daemon.engine.index import MotionIndex
 from motionwords.daemon.engine.matching import Matcher, MatchEvent, MatchParams
 from motionwords.daemon.engine.poses import body_size
 from motionwords.daemon.engine.scoring_tables import ScoringTables
 from motionwords.daemon.engine.store import MANIFEST_FILE, load_index
 from motionwords.daemon.engine.stream_features import StreamFeaturizer
+from motionwords.daemon.engine.vocabularies import VocabularySet
 from motionwords.daemon.engine.window import WindowScorer
 from motionwords.protocol import rigs
 from motionwords.protocol.errors import ConfigError, IndexFormatError, InvalidFrame
@@ -63,8 +65,8 @@ class Engine:
         The build settings the index was made with.
     """
 
-    vocabulary: object
-    index: object
+    vocabulary: VocabularySet
+    index: MotionIndex
     tables: ScoringTables
     clip_names: tuple[str, ...]
     clip_labels: tuple[str | None, ...]
@@ -76,7 +78,7 @@ class Engine:
     build_config: dict = field(default_factory=dict)
 
     @classmethod
-    def load(cls, path: str | Path) -> "Engine":
+    def load(cls, path: str | Path) -> Engine:
         """Load and validate an index directory (raises IndexFormatError naming the file).
 
         The one place every user of an index goes through (``serve``, reload, ``query``,
@@ -98,7 +100,8 @@ class Engine:
             build = build_config_from_index(loaded.config)
         except ConfigError as exc:
             raise IndexFormatError(f"the index's build settings are refused: {exc}", path=manifest_path) from exc
-        recorded = loaded.config.get("build") if isinstance(loaded.config.get("build"), dict) else loaded.config
+        section = loaded.config.get("build")
+        recorded = section if isinstance(section, dict) else loaded.config
         if "rate_hz" in recorded and build.rate_hz != float(loaded.index.rate_hz_):
             raise IndexFormatError(f"build.rate_hz is {build.rate_hz} but index.rate_hz is "
                                    f"{loaded.index.rate_hz_}; they must agree", path=manifest_path)
@@ -127,7 +130,7 @@ class Engine:
     def n_clips(self) -> int:
         return len(self.clip_names)
 
-    def same_words(self, other: "Engine") -> bool:
+    def same_words(self, other: Engine) -> bool:
         """Whether ``other`` turns every frame into the very words this engine does.
 
         True for the same index (same ``version``, a content hash) or, across indexes,
@@ -170,7 +173,7 @@ class LiveParams:
     match: MatchParams = field(default_factory=MatchParams)
 
     @classmethod
-    def from_config(cls, config: Config) -> "LiveParams":
+    def from_config(cls, config: Config) -> LiveParams:
         return cls(window=config.window, match=config.match)
 
     @property
@@ -205,7 +208,7 @@ class Outputs:
     ranks: list[Rank] = field(default_factory=list)
     events: list[Event] = field(default_factory=list)
 
-    def extend(self, other: "Outputs") -> None:
+    def extend(self, other: Outputs) -> None:
         self.ranks.extend(other.ranks)
         self.events.extend(other.events)
 
@@ -375,15 +378,16 @@ class StreamPipeline:
         n_candidates = max(self.params.top_k, N_MATCH_CANDIDATES)
         top = self.scorer.top(min(n_candidates, self.engine.n_clips))
         tables = self.engine.tables
-        entries = []
+        entries: list[RankEntry] = []
         candidates = []
+        starts, ends = tables.doc_start_s, tables.doc_end_s
         for clip, score, doc in zip(top.clips.tolist(), top.scores.tolist(), top.docs.tolist()):
             name, label = self.engine.clip_names[clip], self.engine.clip_labels[clip]
             score = min(max(score, 0.0), 1.0)
             candidates.append((label or name, clip, label, score))
             if len(entries) < self.params.top_k:
-                start_s = float(tables.doc_start_s[doc]) if doc >= 0 else 0.0
-                end_s = float(tables.doc_end_s[doc]) if doc >= 0 else 0.0
+                start_s = float(starts[doc]) if doc >= 0 and starts is not None else 0.0
+                end_s = float(ends[doc]) if doc >= 0 and ends is not None else 0.0
                 duration_s = self.engine.clip_durations_s[clip]
                 if duration_s is not None:
                     # SPEC 4.2: start_s <= end_s <= clip_duration_s; the float32 span tables,

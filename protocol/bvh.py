@@ -401,9 +401,8 @@ def _parse_hierarchy(header: str, has_motion: bool) -> Skeleton:
                 if not count.isdigit() or int(count) > 6:
                     raise fail(f"CHANNELS count must be an integer 0..6, got {count!r}", i + 1)
                 words = tokens[i + 2 : i + 2 + int(count)]
-                chans = tuple(map(_CHANNEL_SPELLING.get, words))
-                if None in chans:
-                    chans = tuple(_channel_name(w, names[j], fail, i + 2 + k) for k, w in enumerate(words))
+                chans = tuple(_CHANNEL_SPELLING.get(w) or _channel_name(w, names[j], fail, i + 2 + k)
+                              for k, w in enumerate(words))
                 if len(set(chans)) != len(chans):
                     raise fail(f"a channel is repeated for joint {names[j]!r}: {' '.join(words)}", i)
                 if len(chans) < int(count):

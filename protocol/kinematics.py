@@ -172,9 +172,9 @@ def _euler_targets(order: tuple[int, ...], members: list[int]) -> tuple:
     if members == list(range(members[0], members[0] + len(members))):
         m = slice(members[0], members[0] + len(members))
         return m, ((a, cols, m), (a, c, m), (rows[:, None], cols[None, :], m), (rows, c, m))
-    m = np.asarray(members, dtype=np.intp)
-    return m, ((a, cols[:, None], m[None, :]), (a, c, m),
-               (rows[:, None, None], cols[None, :, None], m[None, None, :]), (rows[:, None], c, m[None, :]))
+    ids = np.asarray(members, dtype=np.intp)
+    return ids, ((a, cols[:, None], ids[None, :]), (a, c, ids),
+                 (rows[:, None, None], cols[None, :, None], ids[None, None, :]), (rows[:, None], c, ids[None, :]))
 
 
 class _Fill(NamedTuple):
@@ -230,16 +230,20 @@ class _FkPlan:
                 row = (axis * 4 + 3) * n_inner + k if is_inner[old] else axis * len(leaves) + k
                 fill = fills[0 if is_inner[old] else 1]
                 if name in columns:
-                    fill[0].append(row), fill[1].append(columns[name])
+                    fill[0].append(row)
+                    fill[1].append(columns[name])
                 else:
-                    fill[2].append(row), fill[3].append(3 * old + axis)
+                    fill[2].append(row)
+                    fill[3].append(3 * old + axis)
             if is_inner[old]:
                 rotations = [name for name in chans if name.endswith("rotation")]
                 axes = [_AXIS[name[0]] for name in rotations]
                 for s, name in enumerate(rotations):
-                    fills[2][0].append(s * n_inner + k), fills[2][1].append(columns[name])
+                    fills[2][0].append(s * n_inner + k)
+                    fills[2][1].append(columns[name])
                 for s in range(len(axes), 3):  # padding slots: angle 0
-                    fills[2][2].append(s * n_inner + k), fills[2][3].append(0)
+                    fills[2][2].append(s * n_inner + k)
+                    fills[2][3].append(0)
                 orders.setdefault(tuple(axes + [a for a in range(3) if a not in axes]), []).append(k)
         self.fills = [_Fill(*map(index, fill)) for fill in fills]
         self.angle_scale = np.full(3 * n_inner, np.pi / 180.0, dtype=np.float32)

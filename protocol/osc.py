@@ -24,9 +24,10 @@ import re
 import struct
 from collections.abc import Hashable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
+from numpy.typing import NDArray
 from pythonosc import osc_message
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message_builder import OscMessageBuilder
@@ -231,7 +232,8 @@ class _Partial:
 
     def commit(self) -> Frame:
         positions = np.array(self.xyz, dtype=np.float64).reshape(len(self.names), 3)
-        return Frame(stream=self.stream, seq=self.seq, t=self.t, positions=positions,
+        # Frame takes any real array and converts it to float32 once (refusing overflow as non_finite).
+        return Frame(stream=self.stream, seq=self.seq, t=self.t, positions=cast(NDArray[np.float32], positions),
                      joints=tuple(self.names), units=self.units, up=self.up)
 
 

@@ -125,7 +125,8 @@ def unity_to_right_handed(p: NDArray[np.floating], q: NDArray[np.floating]) -> t
 def quaternion_matrices(q: NDArray[np.floating]) -> NDArray[np.float64]:
     """Rotation matrices of unit quaternions ``(x, y, z, w)``: float (..., 4) -> float64 (..., 3, 3).
 
-    >>> quaternion_matrices(np.array([0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)])).round(6).tolist()
+    >>> m = quaternion_matrices(np.array([0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)]))
+    >>> (m.round(6) + 0.0).tolist()  # + 0.0 turns -0.0 into 0.0
     [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
     """
     x, y, z, w = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)

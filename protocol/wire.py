@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import functools
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import msgpack
@@ -439,7 +439,8 @@ def _frame(m: dict[str, Any], limits: Limits) -> Frame:
     _check_len(skeleton, "skeleton id", limits.max_name_len, "max_name_len")
     positions = _positions(pos, limits, stream)
     frame = Frame(stream=stream, seq=seq, t=t, positions=positions,
-                  joints=joints, skeleton=skeleton, units=m.get("units", "m"), up=m.get("up"))
+                  joints=None if joints is None else tuple(joints), skeleton=skeleton, units=m.get("units", "m"),
+                  up=m.get("up"))
     # After construction the names are known to be str; the unpacker caps bound their size.
     if frame.joints is not None and _longest_name(frame.joints) > limits.max_name_len:
         _check_len(max(frame.joints, key=len), "joint name", limits.max_name_len, "max_name_len")
@@ -530,5 +531,6 @@ def _skeleton(m: dict[str, Any], limits: Limits) -> Skeleton:
                     body_size=m.get("body_size"))
 
 
-_BUILDERS = {"frame": _frame, "rank": _rank, "event": _event, "status": _status, "skeleton": _skeleton,
-             "request": _request, "reply": _reply}
+_BUILDERS: dict[str, Callable[[dict[str, Any], Limits], Message]] = {
+    "frame": _frame, "rank": _rank, "event": _event, "status": _status, "skeleton": _skeleton,
+    "request": _request, "reply": _reply}

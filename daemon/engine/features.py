@@ -140,8 +140,8 @@ _plane = [(c, f) for c, f in enumerate(FEATURES) if f.kind in _PLANE_KINDS]
 _dist = [(c, f) for c, f in enumerate(FEATURES) if f.kind == "distance"]
 _ang = [(c, f) for c, f in enumerate(FEATURES) if f.kind in ("bend", "tilt")]
 _pairs: list[tuple[str, str]] = (
-    [f.joints[:2] for _, f in _plane]
-    + [f.joints[:2] for _, f in _dist]
+    [(f.joints[0], f.joints[1]) for _, f in _plane]
+    + [(f.joints[0], f.joints[1]) for _, f in _dist]
     + [("l_shoulder", "l_elbow"), ("r_shoulder", "r_elbow")]
     + [(j, "root") for j in CANONICAL_JOINTS[1:]]
     + [("r_hip", "l_hip"), ("r_shoulder", "l_shoulder"), ("neck", "root")]
@@ -287,9 +287,11 @@ def _pose_features(pos: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def _root_motion(
-    before: NDArray[np.float64], after: NDArray[np.float64], rate_hz: float
+    before: NDArray[np.float64], after: NDArray[np.float64], rate_hz: float | NDArray[np.float64]
 ) -> NDArray[np.float64]:
     """Root-motion columns from the body frames of consecutive grid frames, (n, 3).
+
+    ``rate_hz``: one rate, or one per row ``(n,)`` (the live batch mixes streams).
 
     ``before``/``after`` are ``(n, 5)`` rows ``(root_x, root_z, r_x, r_z, s)`` from
     :func:`_pose_and_body`; element-wise only, so live and offline give the same bits.

@@ -71,7 +71,7 @@ class MotionIndex:
     With ``N = n_docs`` documents, ``n_dw`` the count of word ``w`` in document
     ``d`` and ``|d|`` the document's length in frames (one word per frame)::
 
-        tf_dw    = n_dw / |d|
+        tf_dw    = n_dw / |d|          (tf="linear"; see the tf parameter for the others)
         df_w     = number of documents that contain w
         idf_w    = ln(N / df_w)            (0 when df_w = 0; natural log, no smoothing)
         stop     = {w : df_w / N > stop_share}
@@ -126,6 +126,19 @@ class MotionIndex:
     rate_hz_ : float
         Analysis frame rate the documents were cut at.
     """
+
+    # Learned state, set together by _set_state (declared here for the type checker).
+    idf_: NDArray[np.float64]
+    stop_: NDArray[np.bool_]
+    indptr_: NDArray[np.int64]
+    docs_: NDArray[np.int32]
+    weights_: NDArray[np.float32]
+    doc_clip_: NDArray[np.int32]
+    doc_start_s_: NDArray[np.float32]
+    doc_end_s_: NDArray[np.float32]
+    n_clips_: int
+    n_docs_: int
+    rate_hz_: float
 
     def __init__(self, stop_share: float = 0.5, idf: str = "log", tf: str = "linear") -> None:
         self.stop_share = stop_share

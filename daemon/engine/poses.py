@@ -94,7 +94,7 @@ class PoseSet:
     offsets: NDArray[np.int64]
 
     @classmethod
-    def from_clips(cls, poses: Sequence[NDArray[np.floating]], rate_hz: float) -> "PoseSet":
+    def from_clips(cls, poses: Sequence[NDArray[np.floating]], rate_hz: float) -> PoseSet:
         lengths = [int(p.shape[0]) for p in poses]
         offsets = np.concatenate(([0], np.cumsum(lengths))).astype(np.int64)
         data = (np.concatenate([np.asarray(p, dtype=np.float16) for p in poses])
@@ -102,7 +102,7 @@ class PoseSet:
         return cls._checked(float(rate_hz), data, offsets, len(poses))
 
     @classmethod
-    def _checked(cls, rate_hz: float, data: np.ndarray, offsets: np.ndarray, n_clips: int) -> "PoseSet":
+    def _checked(cls, rate_hz: float, data: np.ndarray, offsets: np.ndarray, n_clips: int) -> PoseSet:
         if not (np.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"pose rate must be a finite number > 0, got {rate_hz!r}")
         if data.dtype != np.float16 or data.ndim != 3 or data.shape[1:] != (N_JOINTS, 3):

@@ -8,8 +8,10 @@ cost ``dtw^2 / (n + m)`` between the query and the candidate (``dtw`` as in ``dt
 root of the summed squared-Euclidean frame costs along the best path), and the candidates are
 ordered by a fusion of their cosine and that cost. :func:`dtw_batch` computes one query
 against many candidates in numpy alone (no dtaidistance), one anti-diagonal of all the cost
-matrices at a time, so offline queries and the live window run the same code. The cosine
-scores themselves come from ``index.py`` (offline) and ``scoring.py`` (live).
+matrices at a time (:meth:`DtwReranker.costs` uses dtaidistance's C code instead when the
+``dtw`` extra is installed; the two agree to rounding). The cosine scores themselves come from
+``index.py``; measured in ``tests/bench/cross_corpus.py`` and not wired into ``motionwords
+query``/``eval`` or the live window (README, Quality: it is not a default).
 """
 
 from __future__ import annotations

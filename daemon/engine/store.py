@@ -191,7 +191,7 @@ def save_index(
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
     npz_bytes = buffer.getvalue()
-    manifest = {
+    manifest: dict[str, Any] = {
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,
         "tool_version": tool_version(),
@@ -362,8 +362,8 @@ def load_index(path: str | os.PathLike[str], *, poses: bool = False) -> LoadedIn
             docs=arrays["index_docs"], weights=arrays["index_weights"],
             doc_clip=arrays["index_doc_clip"], doc_start_s=arrays["index_doc_start_s"],
             doc_end_s=arrays["index_doc_end_s"], n_clips=len(clips),
-            rate_hz=rate_hz, stop_share=index_meta.get("stop_share"),
-            idf_variant=index_meta.get("idf"),
+            rate_hz=rate_hz, stop_share=index_meta.get("stop_share", 0.5),
+            idf_variant=index_meta.get("idf", "log"),
         )
     except (ValueError, TypeError) as exc:
         raise fail(f"inconsistent index: {exc}") from exc

@@ -231,9 +231,12 @@ class StreamFeaturizer:
         ``first``: the step opens a segment, so its first row has no row before it.
         """
         pose, body = _pose_and_body(grid_pos)
-        last = pose[:1] if first else self._last_pose
+        if first:
+            last, last_body = pose[:1], body[:1]
+        else:
+            assert self._last_pose is not None and self._last_body is not None  # set by the step before
+            last, last_body = self._last_pose, self._last_body
         prev = last if pose.shape[0] == 1 else np.concatenate((last, pose[:-1]))
-        last_body = body[:1] if first else self._last_body
         prev_body = last_body if body.shape[0] == 1 else np.concatenate((last_body, body[:-1]))
         # Kept as (1, width) rows, ready to stand in for "the row before" next time.
         self._last_pose, self._last_body = pose[-1:], body[-1:]

@@ -322,6 +322,7 @@ class WindowScorer:
             self.scorer._update_small_soft(ent_l, lea_l, ew_l, lw_l)
         else:
             ent, lea, ew, lw = win._push(rows.astype(np.intp, copy=False), weights.astype(np.float64, copy=False))
+            assert ew is not None  # weights went in, so the entering weights come back
             self.scorer._update(ent.ravel(), lea.ravel(), ew.ravel(), None if lw is None else lw.ravel())
         self._n_due += self._n_boundaries(n_new)
         self._n_pushed += n_new

@@ -188,7 +188,7 @@ class Page:
             while not self._stop.is_set():
                 try:
                     text = await asyncio.wait_for(ws.recv(), 0.2)
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     continue
                 t = time.time() * 1000.0
                 m = json.loads(text)

@@ -39,7 +39,7 @@ def test_monitor_json_names_the_right_clips_for_the_right_streams(daemon, held_o
     cmd = [sys.executable, "-m", "motionwords.daemon.cli", "monitor", "--json", "--status",
            "--endpoint", daemon.results, "--control", daemon.control, "--duration-s", "60"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
-    lines: "queue.Queue[str]" = queue.Queue()
+    lines: queue.Queue[str] = queue.Queue()
     reader = threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout], daemon=True)
     reader.start()
     messages: list[dict] = []

@@ -79,6 +79,12 @@ def test_sigkill_mid_replay_resumes_within_a_second_of_stream_time(demo_index, d
         resumed = sub.after(t_killed)[0]
         sub.wait(lambda: max((r.t for r in sub.after(t_killed)), default=0) >= resumed.t + 2.0, 10.0,
                  "two seconds of rankings after the restart")
+        # Rankings the new daemon published before the subscriber had reconnected never reach
+        # it (PUB/SUB): count them from the daemon's own total, with the replay stopped.
+        stop.set()
+        replay.join(5)
+        time.sleep(0.5)  # the last rankings in flight
+        n_published = daemon.ctl("status").result["frames_out"]
         after = sub.after(t_killed)
     finally:
         stop.set()
@@ -90,13 +96,16 @@ def test_sigkill_mid_replay_resumes_within_a_second_of_stream_time(demo_index, d
         ctx.destroy(linger=0)
 
     assert resumed.seq > before
-    stream_delay_s = resumed.t - t_first
-    assert stream_delay_s <= 1.0, (resumed.t, t_first)
+    assert not hop_gaps(after, HOP_S, FRAME_TIME_S)  # from the first one received on, every hop is ranked
+    n_missed = n_published - len(after)
+    assert 0 <= n_missed
+    stream_delay_s = resumed.t - n_missed * HOP_S - t_first  # the daemon's first ranking, seen or not
+    assert stream_delay_s <= 1.0, (resumed.t, n_missed, t_first)
     window = [r for r in after if r.t <= resumed.t + 2.0]
     labels = [top_label(r) for r in window]
     assert labels.count("walk") > len(labels) / 2, labels
-    assert not hop_gaps(window, HOP_S, FRAME_TIME_S)  # from then on every hop is ranked
     with capsys.disabled():
         print(f"\n[faults/restart] SIGKILL -> ready {t_ready - t_killed:.2f} s wall; first ranking "
-              f"{stream_delay_s:.2f} s of stream time after the first frame the new process took, "
-              f"{t_resumed - t_ready:.2f} s wall after ready; {labels.count('walk')}/{len(labels)} walk")
+              f"{stream_delay_s:.2f} s of stream time after the first frame the new process took; the subscriber "
+              f"had its first {t_resumed - t_ready:.2f} s wall after ready ({n_missed} published before it was back); "
+              f"{labels.count('walk')}/{len(labels)} walk")

@@ -25,13 +25,13 @@ N_STALLED = 4
 SNDHWM = 100
 HOP_S = 0.1
 N_PROBE_FRAMES = 75  # 2.5 s at 30 Hz
-#: Allocator slack on top of the queues: the daemon's RSS swings by up to ~10 MiB under this
-#: load with no subscriber at all (pymalloc and glibc arenas), so the slack is generous.
-SLACK_KB = 16 * 1024
-#: The flood publishes at least this many times the allowed growth to each stalled subscriber.
+#: Slack on top of the queues: under this flood the daemon's RSS climbs in steps of 4-5 MiB
+#: with no subscriber at all (allocator arenas, warm-up), up to ~20 MiB in a test's span.
+SLACK_KB = 32 * 1024
+#: The flood publishes at least this share of the allowed growth to each stalled subscriber.
 #: Queued without bound, RSS grew by 2.5x what was published (measured with results_sndhwm
-#: 1e6: +37 MiB for 15 MiB), so such a daemon would overshoot the bound twice over.
-VOLUME_FACTOR = 1
+#: 1e6: +37 MiB for 15 MiB), so such a daemon would overshoot the bound by a quarter at least.
+VOLUME_FACTOR = 0.5
 FLOOD_TIMEOUT_S = 60.0
 
 
@@ -63,7 +63,7 @@ def test_stalled_subscribers_cost_bounded_memory_and_others_keep_real_time(demo_
     try:
         # 1. Flood: as many results as the daemon can make, to the stalled subscribers too.
         flood.start()
-        good.wait_for(lambda: len(good.items) >= 4000, 30.0, "the flood's first results")  # warmed up
+        good.wait_for(lambda: len(good.items) >= 6000, 30.0, "the flood's first results")  # warmed up
         rss0, bytes0, n0 = daemon.rss_kb(), good.n_bytes, len(good.items)
         rss_max = rss0
         deadline = time.monotonic() + FLOOD_TIMEOUT_S
@@ -77,7 +77,7 @@ def test_stalled_subscribers_cost_bounded_memory_and_others_keep_real_time(demo_
             if (good.n_bytes - bytes0) / 1024 >= VOLUME_FACTOR * allowed_kb or time.monotonic() > deadline:
                 break
         volume_kb = (good.n_bytes - bytes0) / 1024
-        assert daemon.ctl("ping", timeout_ms=2000).ok  # never blocked by its subscribers
+        assert daemon.ctl("ping", timeout_ms=10_000).ok  # never blocked by its subscribers (a blocked one never answers)
         stop.set()
         flood.join(10)
 

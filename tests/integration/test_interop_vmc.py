@@ -236,7 +236,7 @@ def test_vmc_is_off_by_default_and_python_vmc_datagrams_make_a_stream(daemon_fac
     frames = bvh_to_vmc(held_out_motion, BONE_OF)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sender:
         sender.bind(("127.0.0.1", 0))
-        stream = "vmc-%s:%d" % sender.getsockname()
+        stream = "vmc-{}:{}".format(*sender.getsockname())
         try:
             for datagram in vmc_datagrams(frames, bundled=True):
                 sender.sendto(datagram, (host, int(port)))

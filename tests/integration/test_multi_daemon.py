@@ -204,3 +204,13 @@ def test_proxy_command_forwards_and_stops_on_sigterm(daemon):
             proc.kill()
             proc.wait(5)
         proc.stderr.close()
+
+
+def test_prefixes_are_validated():
+    from motionwords.daemon.config import load_config
+    from motionwords.protocol.errors import ConfigError
+
+    assert load_config(None, {"streams.prefixes": ["a-", "b-"]}).streams.prefixes == ["a-", "b-"]
+    for bad in ([""], ["x" * 129], ["tab\there"]):
+        with pytest.raises(ConfigError, match=r"streams\.prefixes\[0\]"):
+            load_config(None, {"streams.prefixes": bad})

@@ -143,7 +143,8 @@ def test_osc_from_a_sender_outside_the_allow_list_is_dropped_and_counted(daemon_
 
 @pytest.mark.parametrize("cmd, args", [("reload", {}), ("set_params", {"top_k": 3}),
                                        ("reset_stream", {"stream": "x"}),
-                                       ("declare_skeleton", {"skeleton": "s", "joints": ["a"]})])
+                                       ("declare_skeleton", {"skeleton": "s", "joints": ["a"]}),
+                                       ("forget_skeleton", {"skeleton": "s"})])
 def test_read_only_control_refuses_changes_and_answers_the_rest(daemon_factory, cmd, args):
     daemon = daemon_factory(**{"security.control_read_only": True})
     refused = daemon.request(cmd, **args)

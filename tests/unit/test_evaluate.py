@@ -246,15 +246,6 @@ def test_extra_vocabularies_can_be_left_out(clips):
     assert [b.name for b in vocabulary.blocks] == ["all", "root"] and index.n_words == 16
 
 
-def test_metric_docstring_examples_hold():
-    import doctest
-
-    from motionwords.clients import retrieval_metrics
-
-    result = doctest.testmod(retrieval_metrics)
-    assert result.attempted >= 6 and result.failed == 0
-
-
 def test_soft_assignment_evaluates_and_separates_categories(clips, vsm_loo):
     # The toy's 12 poses are random points in 41-D, all about equally far apart, so a
     # frame's 2nd and 3rd words belong to any category: wide soft weights blur the

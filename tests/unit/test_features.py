@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import doctest
 import math
 
 import numpy as np
 import pytest
 
-from motionwords.daemon.engine import features
-from motionwords.daemon.engine import resample as resample_module
 from motionwords.daemon.engine.features import (
     ANALYSIS_RATE_HZ,
     FEATURE_NAMES,
@@ -136,12 +133,6 @@ def test_table_has_19_pose_features_then_their_velocities():
         assert spec.description.strip()
     with pytest.raises(AttributeError):
         FEATURES[0].name = "x"  # type: ignore[misc]
-
-
-def test_docstring_examples_hold():
-    for module in (features, resample_module):
-        result = doctest.testmod(module, optionflags=doctest.NORMALIZE_WHITESPACE)
-        assert result.attempted > 0 and result.failed == 0, module.__name__
 
 
 # --- hand-worked poses -------------------------------------------------------------

@@ -4,7 +4,9 @@ threads; protocol-only clients never load the daemon)."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import pkgutil
 import subprocess
 import sys
 
@@ -24,14 +26,27 @@ ENGINE = [
     "matching",
     "store",
     "dtw",
+    "rerank",
     "poses",
     "index_checks",
 ]
-PROTOCOL = ["errors", "messages", "wire", "osc", "bvh", "kinematics", "rigs", "limits", "vmc", "safe_files"]
+PROTOCOL = ["errors", "messages", "wire", "osc", "bvh", "kinematics", "rigs", "limits", "vmc", "safe_files", "fields"]
 
 # `threading` itself is not listed: the stdlib's logging imports it.
 NO_SOCKETS = ["zmq", "socket", "multiprocessing", "concurrent.futures", "sklearn", "motionwords.daemon.service"]
 NO_DAEMON = ["motionwords.daemon", "motionwords.clients"]
+
+
+def _submodules(package: str) -> set[str]:
+    spec = importlib.util.find_spec(package)
+    assert spec is not None and spec.submodule_search_locations is not None, package
+    return {info.name for info in pkgutil.iter_modules(spec.submodule_search_locations)}
+
+
+def test_the_lists_name_every_engine_and_protocol_module():
+    # A new module is guarded from its first commit: add it to ENGINE or PROTOCOL.
+    assert _submodules("motionwords.daemon.engine") == set(ENGINE)
+    assert _submodules("motionwords.protocol") == set(PROTOCOL)
 
 
 def _loaded_after_import(module: str) -> set[str]:

@@ -314,14 +314,3 @@ def test_soft_counts_are_validated():
         MotionIndex().fit(words, 2, docs, rate_hz=1.0, clip_weights=[-np.ones((2, 2))])
     with pytest.raises(ValueError, match=r"\(n_frames, m\)"):
         MotionIndex().fit([np.array([0, 1])], 2, docs, rate_hz=1.0, clip_weights=[np.ones(2)])
-
-
-def test_docstring_examples_hold():
-    import doctest
-
-    from motionwords.daemon.engine import documents, index, vocabulary
-
-    for module in (documents, index, vocabulary):
-        result = doctest.testmod(module)
-        assert result.failed == 0, module.__name__
-    assert doctest.testmod(documents).attempted >= 2

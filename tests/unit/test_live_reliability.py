@@ -14,7 +14,7 @@ from motionwords.daemon.build import build_index
 from motionwords.daemon.config import load_config
 from motionwords.daemon.engine.resample import grid_count
 from motionwords.daemon.service import _display_path, _params_from, _peek_id
-from motionwords.daemon.stream_table import MAX_SEQ_GAP, MAX_TIME_REFUSALS, StreamTable
+from motionwords.daemon.stream_table import MAX_ORDER_REFUSALS, MAX_SEQ_GAP, MAX_TIME_REFUSALS, StreamTable
 from motionwords.daemon.streams import Engine, LiveParams
 from motionwords.protocol import wire
 from motionwords.protocol.errors import ControlError, InvalidFrame, LimitExceeded, ProtocolError
@@ -169,6 +169,32 @@ def test_a_clock_stepping_back_while_seq_rises_restarts_the_stream(engine, wave)
             reasons.append(exc.reason)
     assert reasons == ["time_not_increasing"] * (MAX_TIME_REFUSALS - 1) + ["accepted"]
     assert table.counts["clock_steps"] == 2 and table.counts["frames_lost"] == 0
+
+
+def test_a_sender_renumbered_from_above_zero_restarts_instead_of_freezing(engine, wave):
+    # A sender restarts counting from 5 (its first frames lost) while its clock goes on:
+    # the old table refused every frame as out_of_order until seq passed 100 again.
+    table = StreamTable(engine, load_config())
+    f = frames_of(wave, "s", n=100)
+    feed(table, f)
+    renumbered = [replace(g, seq=5 + i, t=f[-1].t + 1.0 + i / 30) for i, g in enumerate(f[:20])]
+    reasons = []
+    for g in renumbered:
+        try:
+            table.handle(g, g.t)
+            reasons.append("accepted")
+        except InvalidFrame as exc:
+            reasons.append(exc.reason)
+    assert reasons == ["out_of_order"] * (MAX_ORDER_REFUSALS - 1) + ["accepted"] * (20 - MAX_ORDER_REFUSALS + 1)
+    assert table.counts["stream_restarts"] == 1
+    # Out-of-order frames that do not form a rising sequence of their own never restart it.
+    table2 = StreamTable(engine, load_config())
+    feed(table2, f)
+    stale = [replace(g, seq=50 - i, t=f[-1].t + 0.01 * (i + 1)) for i, g in enumerate(f[:20])]
+    for g in stale:
+        with pytest.raises(InvalidFrame):
+            table2.handle(g, g.t)
+    assert table2.counts["stream_restarts"] == 0
 
 
 # -- 12. degenerate pose -------------------------------------------------------------------

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import doctest
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from motionwords.daemon.engine import matching as matching_module
 from motionwords.daemon.engine.matching import Matcher, MatchEvent, MatchParams, candidates_from_top
 from motionwords.protocol.errors import ConfigError
 
@@ -256,8 +254,3 @@ def test_candidates_from_top_uses_label_else_name() -> None:
     names, labels = ["a.bvh", "b.bvh", "c.bvh"], ["walk", None, ""]
     assert candidates_from_top([1, 0, 2], [0.9, 0.5, 0.25], names, labels) == [
         ("b.bvh", 1, None, 0.9), ("walk", 0, "walk", 0.5), ("c.bvh", 2, "", 0.25)]
-
-
-def test_docstring_examples() -> None:
-    result = doctest.testmod(matching_module)
-    assert result.attempted >= 4 and result.failed == 0

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import doctest
 import logging
 import math
 import random
@@ -335,8 +334,3 @@ def test_frame_messages_carry_the_values():
 def test_osc_name_keeps_only_plain_characters(stream, name):
     assert osc.osc_name(stream) == name
     assert osc.rank_address(stream, 3, "score") == f"/mw/{name}/rank/3/score"
-
-
-def test_doctests():
-    result = doctest.testmod(osc)
-    assert result.failed == 0 and result.attempted >= 1

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import doctest
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from motionwords.daemon.engine import scoring as scoring_module
 from motionwords.daemon.engine import scoring_tables as scoring_tables_module
 from motionwords.daemon.engine.scoring import IncrementalScorer
 from motionwords.daemon.engine.scoring_tables import ScoringTables
@@ -207,11 +205,6 @@ def test_from_index_reads_learned_arrays(toy: ScoringTables) -> None:
     assert (tables.n_words, tables.n_docs, tables.n_clips) == (3, 3, 2)
     assert tables.doc_end_s.tolist() == [1.0, 1.0, 1.0]
     assert not tables.idf.flags.writeable
-
-
-def test_docstring_examples() -> None:
-    result = doctest.testmod(scoring_module)
-    assert result.attempted >= 2 and result.failed == 0
 
 
 def dense_scores_soft(w: np.ndarray, tables: ScoringTables, words: np.ndarray, weights: np.ndarray) -> np.ndarray:

@@ -69,7 +69,8 @@ def test_read_only_refuses_exactly_the_mutating_commands():
         security.check_command(cmd, read_only=False)
     for cmd in security.READ_ONLY_COMMANDS:
         security.check_command(cmd, read_only=True)
-    assert security.MUTATING_COMMANDS == {"reload", "set_params", "reset_stream", "declare_skeleton"}
+    assert security.MUTATING_COMMANDS == {"reload", "set_params", "reset_stream", "declare_skeleton",
+                                          "forget_skeleton"}
 
 
 def test_keys_command_makes_allows_and_lists(tmp_path, capsys):

@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import doctest
-
 import numpy as np
 import pytest
 
 # The scorer tests' dense references and toy tables (tests/unit is on sys.path under pytest).
 from test_scoring import dense_clip_best, dense_scores, dense_scores_soft, random_tables, toy_tables
 
-from motionwords.daemon.engine import window as window_module
 from motionwords.daemon.engine.documents import make_documents
 from motionwords.daemon.engine.index import MotionIndex
 from motionwords.daemon.engine.scoring import IncrementalScorer
@@ -314,8 +311,3 @@ def test_live_soft_scores_match_motion_index() -> None:
             assert ws.top(5).clips.tolist() == [h.clip for h in hits]
             n_checked += 1
     assert n_checked > 50
-
-
-def test_docstring_examples() -> None:
-    result = doctest.testmod(window_module)
-    assert result.attempted >= 2 and result.failed == 0

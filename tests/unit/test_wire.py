@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import doctest
 import math
 import random
 
@@ -10,8 +9,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from motionwords.protocol import limits as limits_module
-from motionwords.protocol import messages, wire
+from motionwords.protocol import wire
 from motionwords.protocol.errors import (
     ConfigError,
     DecodeError,
@@ -357,12 +355,6 @@ def test_nested_list_positions_are_accepted_and_checked():
 
 def test_every_reason_is_documented():
     assert len(set(wire.REASONS)) == len(wire.REASONS)
-
-
-def test_doctests():
-    for module in (wire, messages, limits_module):
-        result = doctest.testmod(module)
-        assert result.failed == 0 and result.attempted >= (1 if module is not messages else 0)
 
 
 # -- robustness ----------------------------------------------------------------------

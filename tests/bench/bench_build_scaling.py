@@ -1,0 +1,177 @@
+"""Benchmark (not a test): library build time by stage, for bandai1 and its 4x and 16x copies (issue 14.3).
+
+1. Parse + FK, one thread, bandai1 (``--library``): per file ``read_bvh`` + ``forward_kinematics``
+   against the ceiling ``np.fromstring(sep=" ")`` of the same MOTION text already in memory, in
+   the same run (per-file minimum of ``--rounds``), as MB/s and % of the ceiling; then the rig
+   map + resampling + features (``build.clip_features``) of the same clips.
+2. Whole builds (``build.build_index``, the process pool of ``build.n_jobs``) for each scale in
+   ``--scales``: the library's files copied S times into a temporary folder (each copy gets
+   ``k`` trailing newlines so that its sha256, the parse cache's key, differs: symlinks would
+   make every copy after the first a cache hit and the "cold" build a cached one), built
+   cold (empty ``build.cache_dir`` in /tmp) then again with that parse cache. Each stage
+   is timed: parse + features (the pool), each vocabulary's k-means (``Vocabulary.fit``,
+   timed by wrapping it in this process, where ``fit_engine`` runs), word assignment of the
+   library (``transform``/``transform_soft``), the index fit (``MotionIndex.fit``) and save.
+
+Nothing is written in the project: every copy, cache and index lives in a temporary folder.
+
+    python tests/bench/bench_build_scaling.py [--scales 1,4] [--rounds 2]
+    python tests/bench/bench_build_scaling.py --scales 1,4,16      # the issue's full table
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import machine  # noqa: E402
+
+from motionwords.daemon import build  # noqa: E402
+from motionwords.daemon.config import load_config  # noqa: E402
+from motionwords.daemon.engine import index as index_module  # noqa: E402
+from motionwords.daemon.engine import vocabularies, vocabulary  # noqa: E402
+from motionwords.protocol import rigs  # noqa: E402
+from motionwords.protocol.bvh import read_bvh  # noqa: E402
+from motionwords.protocol.kinematics import forward_kinematics  # noqa: E402
+
+BANDAI = Path(__file__).resolve().parents[3] / "shared" / "data" / "bandai1"
+#: The issue's build target: a library of this many analysis frames ...
+TARGET_FRAMES = 400_000
+#: ... in at most this many seconds cold, and with the parse cache.
+TARGET_COLD_S, TARGET_CACHED_S = 15.0, 3.0
+
+_timings: dict[str, list[float]] = defaultdict(list)
+
+
+def _timed(name: str, fn):
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            _timings[name].append(time.perf_counter() - t0)
+    return wrapper
+
+
+def _instrument() -> None:
+    """Wrap the fit stages (bench only: they run in this process, inside build.fit_engine)."""
+    vocabulary.Vocabulary.fit = _timed("kmeans", vocabulary.Vocabulary.fit)
+    vocabularies.VocabularySet.transform = _timed("words", vocabularies.VocabularySet.transform)
+    vocabularies.VocabularySet.transform_soft = _timed("words", vocabularies.VocabularySet.transform_soft)
+    index_module.MotionIndex.fit = _timed("index", index_module.MotionIndex.fit)
+    build.save_index = _timed("save", build.save_index)
+
+
+def _motion_block(data: bytes) -> bytes:
+    return data[data.find(b"\n", data.find(b"Frame Time")) + 1:]
+
+
+def parse_ceiling(files: list[Path], rounds: int, rate_hz: float) -> None:
+    blocks = [_motion_block(f.read_bytes()) for f in files]
+    mb = sum(len(b) for b in blocks) / 1e6
+    best = np.full((len(files), 3), np.inf)
+    n_frames = 0
+    for r in range(rounds):
+        for i, (path, block) in enumerate(zip(files, blocks)):
+            t0 = time.perf_counter()
+            np.fromstring(block, dtype=np.float64, sep=" ")
+            t1 = time.perf_counter()
+            motion = read_bvh(path)
+            positions = forward_kinematics(motion)
+            t2 = time.perf_counter()
+            mapping = rigs.map_joints(motion.skeleton.names)
+            canonical = rigs.to_y_up(positions[:, mapping.indices], rigs.detect_up_axis(positions[:, mapping.indices]))
+            build.clip_features(canonical.astype(np.float32), motion.frame_time_s, rate_hz)
+            t3 = time.perf_counter()
+            best[i] = np.minimum(best[i], (t1 - t0, t2 - t1, t3 - t2))
+            if r == 0:
+                n_frames += motion.n_frames
+    ceiling, parse, features = best.sum(axis=0)
+    print(f"one thread, {len(files)} files, {mb:.1f} MB of MOTION text, {n_frames:,} source frames "
+          f"(per-file best of {rounds}):")
+    print(f"  ceiling np.fromstring     {ceiling:6.2f} s {mb / ceiling:7.1f} MB/s")
+    print(f"  read_bvh + FK             {parse:6.2f} s {mb / parse:7.1f} MB/s = {ceiling / parse:.0%} of the ceiling "
+          f"({n_frames / parse:,.0f} frames/s)")
+    print(f"  rig map + features        {features:6.2f} s ({n_frames / features:,.0f} source frames/s)")
+
+
+def _copies(files: list[Path], scale: int, folder: Path) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for k in range(scale):
+        for f in files:
+            dst = folder / f"{f.stem}~{k}.bvh"
+            if k == 0:
+                dst.symlink_to(f.resolve())
+            else:
+                dst.write_bytes(f.read_bytes() + b"\n" * k)
+            out.append(dst)
+    return out
+
+
+def _build(paths: list[Path], work: Path, cache: Path, labels: Path | None) -> tuple[float, dict[str, float], object]:
+    _timings.clear()
+    config = load_config(None, {"build.cache_dir": str(cache)}).build
+    t0 = time.perf_counter()
+    summary = build.build_index(paths, work / "index", config, labels_csv=labels, progress=None)
+    wall = time.perf_counter() - t0
+    stages = {"parse+features": summary.seconds["parse+features"]}
+    for i, s in enumerate(_timings["kmeans"]):
+        stages[f"k-means {i + 1}"] = s
+    for name in ("words", "index", "save"):
+        stages[name] = sum(_timings[name])
+    return wall, stages, summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--library", type=Path, default=BANDAI, help="folder of .bvh files (default bandai1)")
+    parser.add_argument("--scales", default="1,4", help="library copies to build (e.g. 1,4,16)")
+    parser.add_argument("--rounds", type=int, default=2, help="rounds of the one-thread parse timing")
+    args = parser.parse_args(argv)
+    files = sorted(args.library.glob("*.bvh"))
+    if not files:
+        print(f"no .bvh files in {args.library}", file=sys.stderr)
+        return 1
+    labels = args.library / "labels.csv"
+    print(machine.describe())
+    parse_ceiling(files, args.rounds, load_config(None, {}).build.rate_hz)
+    _instrument()
+    rows = []
+    names = ["k-means 1", "k-means 2", "k-means 3"]
+    for scale in (int(s) for s in args.scales.split(",")):
+        with tempfile.TemporaryDirectory(prefix="mw-build-") as tmp:
+            work = Path(tmp)
+            paths = _copies(files, scale, work / "lib")
+            mb = sum(p.stat().st_size for p in paths) / 1e6
+            for kind in ("cold", "cached"):
+                wall, stages, summary = _build(paths, work, work / "cache", labels if labels.is_file() else None)
+                rows.append((scale, kind, summary.n_clips, summary.n_frames, mb, wall, stages, summary.n_cached))
+                print(f"{scale:2d}x {kind:6s}: {summary.n_clips} clips, {summary.n_frames:,} frames, "
+                      f"{summary.n_cached} from cache, {wall:.1f} s  "
+                      + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()), flush=True)
+    print("\n| library | build | clips | frames | wall s | parse+features s (MB/s of BVH) | "
+          + " | ".join(f"{n} s" for n in names) + " | words s | index s | save s | s per 400k frames (target) |")
+    print("|---|---|---|---|---|---|" + "---|" * (len(names) + 4))
+    for scale, kind, n_clips, n_frames, mb, wall, st, _ in rows:
+        pf = st["parse+features"]
+        target = TARGET_COLD_S if kind == "cold" else TARGET_CACHED_S
+        print(f"| {scale}x | {kind} | {n_clips:,} | {n_frames:,} | {wall:.1f} | {pf:.1f} ({mb / pf:.0f}) | "
+              + " | ".join(f"{st.get(n, float('nan')):.1f}" for n in names)
+              + f" | {st['words']:.1f} | {st['index']:.1f} | {st['save']:.1f} | "
+              f"{wall / n_frames * TARGET_FRAMES:.1f} (<= {target:g}) |")
+    print(machine.load_note() + " (at the end)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
