@@ -13,7 +13,6 @@ Only pyzmq and ``motionwords.protocol``: clients never import the daemon.
 from __future__ import annotations
 
 import argparse
-import ipaddress
 import itertools
 import logging
 import sys
@@ -23,6 +22,7 @@ from collections.abc import Sequence
 import zmq
 
 from motionwords.clients.signals import stop_on_signals
+from motionwords.protocol.endpoints import is_loopback_endpoint
 from motionwords.protocol.errors import MotionwordsError
 
 __all__ = ["DEFAULT_BACKEND", "Proxy", "split_endpoints", "add_arguments", "main"]
@@ -53,18 +53,6 @@ def split_endpoints(values: str | Sequence[str] | None) -> list[str]:
     return out
 
 
-def _is_loopback(endpoint: str) -> bool:
-    if endpoint.startswith(("ipc://", "inproc://")):
-        return True
-    host = endpoint.split("://", 1)[-1].rpartition(":")[0].strip("[]")
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 class Proxy:
     """XSUB (connected to every daemon) -> XPUB (bound), run by ``zmq.proxy_steerable`` in a thread.
 
@@ -90,7 +78,7 @@ class Proxy:
         self.frontends = split_endpoints(frontends)
         if not self.frontends:
             raise MotionwordsError("proxy: no --frontend given (the daemons' results endpoints)")
-        if not allow_remote and not _is_loopback(backend):
+        if not allow_remote and not is_loopback_endpoint(backend):
             raise MotionwordsError(f"proxy: --backend {backend!r} is not loopback; pass --allow-remote to "
                                    "serve the merged results to other machines (they are not authenticated)")
         self.backend = backend

@@ -41,6 +41,7 @@ from motionwords.clients.monitor import DEFAULT_RESULTS_ENDPOINT
 from motionwords.clients.view_bridge import FEED_VERSION, STALE_STATUS_S, ViewBridge, dumps
 from motionwords.clients.view_library import Library, load_library
 from motionwords.protocol import wire
+from motionwords.protocol.endpoints import is_loopback_endpoint
 from motionwords.protocol.errors import MotionwordsError, ProtocolError
 from motionwords.protocol.limits import DEFAULT_LIMITS
 from motionwords.protocol.messages import ControlReply, ControlRequest, Status
@@ -66,17 +67,6 @@ def _host_port(text: str) -> tuple[str, int]:
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise MotionwordsError(f"--listen must be HOST:PORT, got {text!r}")
     return host.strip("[]"), int(port)
-
-
-def _is_loopback(host: str) -> bool:
-    import ipaddress
-
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 class ViewServer:
@@ -395,7 +385,7 @@ def main(args: argparse.Namespace) -> int:
     """Run ``motionwords view`` until SIGINT/SIGTERM; 2 when the page cannot be served."""
     _require_websockets()
     server = ViewServer(args.results, args.control, args.listen, args.index, curve=curve_from_args(args))
-    if not _is_loopback(server.host):
+    if not is_loopback_endpoint(server.host):
         log.warning("the view listens on %s: anyone who reaches it can watch the results (read-only)",
                     server.host)
     return asyncio.run(_run(server, args.open))

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from motionwords.daemon.engine.matching import MatchParams
+from motionwords.protocol.endpoints import is_loopback_endpoint
 from motionwords.protocol.errors import ConfigError
 from motionwords.protocol.fields import is_printable
 from motionwords.protocol.limits import Limits
@@ -399,20 +400,6 @@ def _parse_host_port(key: str, text: str) -> tuple[str, int]:
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise ConfigError(f"must be HOST:PORT, got {text!r}", key=key)
     return host.strip("[]"), int(port)
-
-
-def is_loopback_endpoint(endpoint: str) -> bool:
-    """True when a ZeroMQ endpoint or HOST:PORT only listens on this machine."""
-    if endpoint.startswith(("ipc://", "inproc://")):
-        return True
-    text = endpoint.split("://", 1)[-1]
-    host = text.rpartition(":")[0].strip("[]") or text
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 # --------------------------------------------------------------------------- printing

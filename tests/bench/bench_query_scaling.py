@@ -151,7 +151,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--profile-scale", type=int, default=16, help="scale profiled (default 16, else the largest)")
     parser.add_argument("--refit", action="store_true",
                         help="fit the vocabularies again at every scale (fit_engine; minutes per scale here)")
+    parser.add_argument("--blas-threads", type=int, default=0,
+                        help="limit BLAS threads (threadpoolctl; 0 = as numpy starts; 1 avoids oversubscription on "
+                             "a loaded machine, which slows word assignment many times)")
     args = parser.parse_args(argv)
+    if args.blas_threads:
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(args.blas_threads):
+            return _main(args)
+    return _main(args)
+
+
+def _main(args: argparse.Namespace) -> int:
     scales = [int(s) for s in args.scales.split(",")]
     print(machine.describe())
     with tempfile.TemporaryDirectory() as tmp:
@@ -178,7 +190,9 @@ def main(argv: list[str] | None = None) -> int:
         rows.append((scale, len(library), n_frames, index.n_docs_, postings, stats, float(total),
                      _index_bytes(index) / len(library) * 1000 / 1e6, fit_s, rss))
         print(f"{scale:3d}x: {len(library):,} clips, {n_frames:,} frames, {index.n_docs_:,} docs, "
-              f"{postings:,} postings, {int(index.stop_.sum())} stop words; fit {fit_s:.1f} s", flush=True)
+              f"{postings:,} postings, {int(index.stop_.sum())} stop words; fit {fit_s:.1f} s; query p50 "
+              f"words {stats['words'][0]:.0f} us + scoring {stats['score_all'][0]:.0f} us (top 10: "
+              f"{stats['score_top10'][0]:.0f} us)", flush=True)
         if args.profile and scale == (args.profile_scale if args.profile_scale in scales else max(scales)):
             profiler = cProfile.Profile()
             profiler.enable()
@@ -203,9 +217,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.dtw_queries:
         dtw = _dtw_us(base, queries[: args.dtw_queries])
         if dtw is not None:
+            scoring = rows[0][5]["score_all"][0]
             print(f"DTW (dtaidistance C, band 0.1) at 1x, {dtw.size} queries against {len(base) - 1} clips: "
-                  f"median {np.median(dtw) / 1e3:.1f} ms -> {np.median(dtw) / base_total:,.0f}x the motion-word "
-                  f"query (words + scoring, all ranked); target >= 1,000x")
+                  f"median {np.median(dtw) / 1e3:.1f} ms = {np.median(dtw) / base_total:,.1f}x the motion-word "
+                  f"query (words + scoring, all ranked), {np.median(dtw) / scoring:,.1f}x its scoring alone "
+                  "(eval's clock); target >= 1,000x")
     print(machine.load_note() + " (at the end)")
     return 0
 

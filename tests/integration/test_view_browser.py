@@ -142,12 +142,15 @@ def test_stage_view_in_chromium(demo_index, daemon_tools, tmp_path, capsys):
             SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
             page.screenshot(path=str(SCREENSHOT))
 
-            # Rank-to-page latency: the daemon's publish time against the page's receive time
-            # (ranks published before the page opened came in its snapshot: left out).
+            # Rank-to-page latency: the daemon's publish time against the page's receive time,
+            # over 2 s after the screenshots (a screenshot stalls the page's renderer for
+            # ~100 ms, which no stage does; ranks published before the page opened came in
+            # its snapshot and are left out too).
+            t_measure = max(t_open, time.time())
             page.wait_for_timeout(2000)
             log = page.evaluate("window.mwRankLog")
             delays = [t_ms - 1000.0 * clock.ranks[(s, q)] for s, q, t_ms in log
-                      if clock.ranks.get((s, q), 0.0) > t_open]
+                      if clock.ranks.get((s, q), 0.0) > t_measure]
             assert delays, "no rank of the page was matched to a publish time"
 
             # The daemon goes away: the banner says so; it comes back: the page recovers, with

@@ -30,7 +30,7 @@ ENGINE = [
     "poses",
     "index_checks",
 ]
-PROTOCOL = ["errors", "messages", "wire", "osc", "bvh", "kinematics", "rigs", "limits", "vmc", "safe_files", "fields"]
+PROTOCOL = ["errors", "messages", "wire", "osc", "bvh", "kinematics", "rigs", "limits", "vmc", "safe_files", "fields", "endpoints"]
 
 # `threading` itself is not listed: the stdlib's logging imports it.
 NO_SOCKETS = ["zmq", "socket", "multiprocessing", "concurrent.futures", "sklearn", "motionwords.daemon.service"]
