@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,13 +25,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from motionwords.daemon.engine import index_checks
 from motionwords.daemon.engine.resample import resample
+from motionwords.protocol import safe_files
 from motionwords.protocol.errors import IndexFormatError
 from motionwords.protocol.rigs import CANONICAL_JOINTS
 
 __all__ = ["POSES_FILE", "POSE_UNITS", "PoseSet", "clip_poses", "body_size", "encode_poses", "load_poses"]
 
 POSES_FILE = "poses.npz"
+#: The arrays of poses.npz: name -> (dtype, attribute), as index_checks expects them.
+_POSE_SPECS = {"data": ("float16", "data"), "offsets": ("int64", "offsets")}
 POSE_UNITS = "humerus"
 N_JOINTS = len(CANONICAL_JOINTS)
 _SHOULDERS = (CANONICAL_JOINTS.index("l_shoulder"), CANONICAL_JOINTS.index("r_shoulder"))
@@ -162,24 +165,23 @@ def load_poses(directory: str | Path, section: Any, n_clips: int) -> PoseSet:
     records = section.get("arrays")
     if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not isinstance(records, dict):
         raise IndexFormatError("'poses' needs a numeric rate_hz and an 'arrays' object", path=manifest_path)
+    # The same rules as arrays.npz (a view may open a stranger's index): a regular file,
+    # sizes declared in the manifest checked before the file is read and again before each
+    # member is inflated.
+    def fail(message: str, where: str = manifest_path) -> IndexFormatError:
+        return IndexFormatError(message, path=where)
+
+    nbytes = index_checks.declared_nbytes(records, _POSE_SPECS, fail)
     try:
-        raw = Path(poses_path).read_bytes()
+        raw = safe_files.read_regular(poses_path, nbytes + index_checks.NPZ_OVERHEAD_BYTES * len(_POSE_SPECS))
     except OSError as exc:
         raise IndexFormatError(f"cannot read the poses file: {exc.strerror or exc}", path=poses_path) from exc
     digest = hashlib.sha256(raw).hexdigest()
     if digest != section.get("sha256"):
         raise IndexFormatError(f"SHA-256 is {digest}, the manifest records {section.get('sha256')!r}",
                                path=poses_path)
-    try:
-        with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
-            if sorted(npz.files) != ["data", "offsets"]:
-                raise IndexFormatError(f"poses file holds {sorted(npz.files)}; expected ['data', 'offsets']",
-                                       path=poses_path)
-            data, offsets = npz["data"], npz["offsets"]
-    except IndexFormatError:
-        raise
-    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as exc:
-        raise IndexFormatError(f"cannot read the poses: {exc}", path=poses_path) from exc
+    arrays = index_checks.read_npz(raw, records, _POSE_SPECS, fail, poses_path)
+    data, offsets = arrays["data"], arrays["offsets"]
     for name, a in (("data", data), ("offsets", offsets)):
         record = records.get(name)
         if not isinstance(record, dict) or record.get("shape") != list(a.shape) or record.get("dtype") != str(a.dtype):

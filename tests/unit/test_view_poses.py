@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -99,15 +100,17 @@ def _tamper(directory: Path, **arrays) -> None:
     (directory / "manifest.json").write_text(json.dumps(manifest))
 
 
-@pytest.mark.parametrize("case, match", [
-    ("nan", "NaN or infinite"),
-    ("dtype", "float16"),
-    ("shape", r"\(n, 15, 3\)"),
-    ("offsets", "rise from 0"),
-    ("n_offsets", r"int64 \(4,\)"),
-    ("extra_array", "expected \\['data', 'offsets'\\]"),
+# A dtype or an array list the format does not allow is refused at the manifest, before
+# poses.npz is read (the checks arrays.npz gets); the others at poses.npz.
+@pytest.mark.parametrize("case, match, where", [
+    ("nan", "NaN or infinite", POSES_FILE),
+    ("dtype", "float16", "manifest.json"),
+    ("shape", r"\(n, 15, 3\)", POSES_FILE),
+    ("offsets", "rise from 0", POSES_FILE),
+    ("n_offsets", r"int64 \(4,\)", POSES_FILE),
+    ("extra_array", "must list exactly \\['data', 'offsets'\\]", "manifest.json"),
 ])
-def test_bad_poses_are_refused_naming_the_file(tmp_path, model, case, match):
+def test_bad_poses_are_refused_naming_the_file(tmp_path, model, case, match, where):
     directory = _save(tmp_path / "idx", model, _poses())
     good = load_index(directory, poses=True).poses
     data, offsets = np.array(good.data), np.array(good.offsets)
@@ -127,7 +130,7 @@ def test_bad_poses_are_refused_naming_the_file(tmp_path, model, case, match):
     _tamper(directory, **arrays)
     with pytest.raises(IndexFormatError, match=match) as info:
         load_index(directory, poses=True)
-    assert POSES_FILE in str(info.value)
+    assert where in str(info.value)
     load_index(directory)  # the daemon, which never reads them, still loads the index
 
 
@@ -145,4 +148,20 @@ def test_a_corrupt_or_missing_poses_file_is_refused(tmp_path, model):
     manifest["poses"]["units"] = "metres"
     (directory / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(IndexFormatError, match="units 'humerus'"):
+        load_index(directory, poses=True)
+
+
+def test_a_fifo_or_oversized_poses_file_is_refused_without_reading_it(tmp_path, model):
+    # poses.npz used to be read whole with Path.read_bytes: a FIFO there hung the view.
+    directory = _save(tmp_path / "idx", model, _poses())
+    path = directory / POSES_FILE
+    size = path.stat().st_size
+    path.unlink()
+    os.mkfifo(path)
+    with pytest.raises(IndexFormatError, match="cannot read the poses file") as info:
+        load_index(directory, poses=True)
+    assert POSES_FILE in str(info.value)
+    path.unlink()
+    path.write_bytes(b"\0" * (size + (1 << 20)))  # far more than the manifest declares
+    with pytest.raises(IndexFormatError, match="cannot read the poses file"):
         load_index(directory, poses=True)
