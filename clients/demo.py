@@ -60,8 +60,22 @@ def main(args: argparse.Namespace) -> int:
     # The demo's own lines tell the story; library/index/replay INFO logs would drown them (-v shows them).
     if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
         logging.getLogger("motionwords").setLevel(logging.WARNING)
-    return run_demo(workdir=args.workdir, n_variations=args.variations, n_performers=args.performers,
-                    speed=args.speed, view=args.listen if args.view else None)
+    if args.view:  # before any work: the view's package is an optional extra
+        from motionwords.clients.view import require_websockets
+
+        require_websockets()
+    # SIGTERM ends the demo as Ctrl-C does, through the `finally` that stops its daemon
+    # (the default action would leave the daemon running); the old handler comes back after.
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        return run_demo(workdir=args.workdir, n_variations=args.variations, n_performers=args.performers,
+                        speed=args.speed, view=args.listen if args.view else None)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 def run_demo(*, workdir: str | None = None, n_variations: int = 4, n_performers: int = 8,

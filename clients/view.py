@@ -46,7 +46,7 @@ from motionwords.protocol.errors import MotionwordsError, ProtocolError
 from motionwords.protocol.limits import DEFAULT_LIMITS
 from motionwords.protocol.messages import ControlReply, ControlRequest, Status
 
-__all__ = ["DEFAULT_LISTEN", "ViewServer", "add_arguments", "main"]
+__all__ = ["DEFAULT_LISTEN", "ViewServer", "add_arguments", "main", "require_websockets"]
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +111,7 @@ class ViewServer:
     # -- lifecycle ----------------------------------------------------------------
     async def serve(self, stop: asyncio.Event, ready: Callable[[str], None] | None = None) -> None:
         """Serve until ``stop`` is set; ``ready(url)`` is called once the port is bound."""
-        _require_websockets()
+        require_websockets()
         from websockets.asyncio.server import serve
 
         if self.index:
@@ -351,7 +351,8 @@ class ViewServer:
             pass
 
 
-def _require_websockets() -> None:
+def require_websockets() -> None:
+    """Raise a one-line MotionwordsError when the optional ``websockets`` package is missing."""
     try:
         import websockets  # noqa: F401
     except ImportError as exc:
@@ -383,7 +384,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Run ``motionwords view`` until SIGINT/SIGTERM; 2 when the page cannot be served."""
-    _require_websockets()
+    require_websockets()
     server = ViewServer(args.results, args.control, args.listen, args.index, curve=curve_from_args(args))
     if not is_loopback_endpoint(server.host):
         log.warning("the view listens on %s: anyone who reaches it can watch the results (read-only)",
