@@ -245,7 +245,8 @@ def _parse_one(path: str, config: BuildConfig, cache_dir: str | None) -> dict[st
     return {"file": path, "sha256": sha, "arrays": arrays, "cached": False}
 
 
-def _parse_batch(paths: list[str], config: BuildConfig, cache_dir: str | None) -> list[dict[str, Any]]:
+def parse_batch(paths: list[str], config: BuildConfig, cache_dir: str | None) -> list[dict[str, Any]]:
+    """Parse each path through the cache (a task's unit of work: see daemon/cluster.py)."""
     out = []
     for path in paths:
         try:
@@ -263,7 +264,7 @@ def naming_file(path: str, message: str) -> str:
     return message if message.startswith(str(path)) else f"{path}: {message}"
 
 
-def _read_cached(result: dict[str, Any]) -> dict[str, Any]:
+def read_cached(result: dict[str, Any]) -> dict[str, Any]:
     """The arrays of a :func:`_parse_one` result (they travel with it; the cache was read there)."""
     if "arrays" in result:
         return result["arrays"]

@@ -291,12 +291,12 @@ def featurise_batch(paths: list[str], config: Any, cache_dir: str | None) -> lis
     if cache_dir is not None and not config.cache_dir:
         cache_dir = str(build.default_cache_dir() / "clips")
     out = []
-    for r in build._parse_batch(paths, config, cache_dir):
+    for r in build.parse_batch(paths, config, cache_dir):
         if "error" in r:
             out.append(r)
             continue
         try:
-            arrays = build._read_cached(r)
+            arrays = build.read_cached(r)
             features = build.clip_features(arrays["positions"], float(arrays["frame_time_s"]), config.rate_hz)
             # The view's drawing poses (engine/poses.py, build.pose_rate_hz; 0 = none), made
             # here so the full-rate positions never leave the worker.

@@ -333,20 +333,24 @@ class Service:
 
     def _drain_osc(self) -> None:
         assert self._osc_in is not None and self._assembler is not None
+        self._drain_udp(self._osc_in, "OSC", self._handle_osc)
+
+    def _drain_udp(self, sock: socket.socket, kind: str, handle: Callable[[bytes, tuple, float], None]) -> None:
+        """Up to ``service.max_batch`` datagrams of an OSC or VMC socket, each in its own ``try``."""
         for _ in range(self.config.service.max_batch):
             try:
-                data, sender = self._osc_in.recvfrom(65_536)
+                data, sender = sock.recvfrom(65_536)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as exc:
-                log.warning("OSC receive failed: %s", exc)
+                log.warning("%s receive failed: %s", kind, exc)
                 return
             received = time.monotonic()
             if not self._osc_senders.allows(sender):
                 self.frames_in += 1  # a refused datagram counts as one message, as on ZeroMQ
-                self._drop("osc_sender_refused", f"OSC datagram from {sender[0]}, which osc.allow_senders lacks")
+                self._drop("osc_sender_refused", f"{kind} datagram from {sender[0]}, which osc.allow_senders lacks")
                 continue
-            self._guard(self._handle_osc, data, sender, received)
+            self._guard(handle, data, sender, received)
 
     def _handle_osc(self, data: bytes, sender: tuple, received: float) -> None:
         assert self._assembler is not None
@@ -364,20 +368,7 @@ class Service:
     def _drain_vmc(self) -> None:
         # VMC datagrams become frames in protocol/vmc.py, then go the OSC frames' way.
         assert self._vmc_in is not None and self._vmc is not None
-        for _ in range(self.config.service.max_batch):
-            try:
-                data, sender = self._vmc_in.recvfrom(65_536)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError as exc:
-                log.warning("VMC receive failed: %s", exc)
-                return
-            received = time.monotonic()
-            if not self._osc_senders.allows(sender):
-                self.frames_in += 1
-                self._drop("osc_sender_refused", f"VMC datagram from {sender[0]}, which osc.allow_senders lacks")
-                continue
-            self._guard(self._handle_vmc, data, sender, received)
+        self._drain_udp(self._vmc_in, "VMC", self._handle_vmc)
 
     def _handle_vmc(self, data: bytes, sender: tuple, received: float) -> None:
         assert self._vmc is not None

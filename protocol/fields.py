@@ -28,6 +28,7 @@ from motionwords.protocol.errors import DecodeError, InvalidFrame, LimitExceeded
 from motionwords.protocol.limits import DEFAULT_LIMITS, Limits
 
 __all__ = [
+    "check_len",
     "NOT_PRINTABLE",
     "is_printable",
     "validate_stream_id",
@@ -117,7 +118,8 @@ def _stream(owner: str, value: Any) -> str:
     return _id(owner, "stream", value)
 
 
-def _check_len(value: Any, what: str, limit: int, limit_name: str) -> None:
+def check_len(value: Any, what: str, limit: int, limit_name: str) -> None:
+    """Refuse a string longer than ``limit`` code points as ``too_long``, naming ``limit_name``."""
     if isinstance(value, str) and len(value) > limit:
         raise LimitExceeded(f"{what} {value[:40]!r}... is {len(value)} characters; the limit is "
                             f"{limit_name}={limit}", reason="too_long")
@@ -182,7 +184,7 @@ def validate_stream_id(stream: Any, limits: Limits = DEFAULT_LIMITS) -> str:
         ``too_long``: more than ``limits.max_stream_id_len`` code points.
     """
     text = _stream("stream id", stream)
-    _check_len(text, "stream id", limits.max_stream_id_len, "max_stream_id_len")
+    check_len(text, "stream id", limits.max_stream_id_len, "max_stream_id_len")
     return text
 
 
@@ -210,7 +212,7 @@ def validate_joint_names(joints: Any, limits: Limits = DEFAULT_LIMITS, *, owner:
     if problem is not None:
         raise InvalidFrame(f"{owner}: {problem}, got {names!r:.80}", reason="bad_joints")
     longest = max(names, key=len)
-    _check_len(longest, "joint name", limits.max_name_len, "max_name_len")
+    check_len(longest, "joint name", limits.max_name_len, "max_name_len")
     return names
 
 
@@ -247,6 +249,6 @@ def validate_skeleton(skeleton: Any, joints: Any, limits: Limits = DEFAULT_LIMIT
     motionwords.protocol.errors.InvalidFrame: skeleton 'rig-a': joint names must be unique; 'hips' appears twice, got ('hips', 'hips')
     """
     sk = _id("declare_skeleton", "skeleton", skeleton)
-    _check_len(sk, "skeleton id", limits.max_name_len, "max_name_len")
+    check_len(sk, "skeleton id", limits.max_name_len, "max_name_len")
     return validate_joint_names(joints, limits, owner=f"skeleton {sk!r:.60}")
 

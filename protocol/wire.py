@@ -57,7 +57,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from motionwords.protocol.errors import DecodeError, InvalidFrame, LimitExceeded, UnsupportedVersion
-from motionwords.protocol.fields import _check_len
+from motionwords.protocol.fields import check_len
 from motionwords.protocol.limits import DEFAULT_LIMITS, Limits
 from motionwords.protocol.messages import (
     N_CANONICAL_JOINTS,
@@ -333,7 +333,7 @@ def _decode(frames: Sequence[bytes], limits: Limits, expect: str | None) -> Mess
         if isinstance(stream, str) and stream != topic_stream:
             raise DecodeError(f"topic names stream {topic_stream!r:.60} but the payload says {stream!r:.60}",
                               reason="bad_topic")
-        _check_len(stream, "stream id", limits.max_stream_id_len, "max_stream_id_len")
+        check_len(stream, "stream id", limits.max_stream_id_len, "max_stream_id_len")
     return _BUILDERS[mtype](obj, limits)
 
 
@@ -436,14 +436,14 @@ def _frame(m: dict[str, Any], limits: Limits) -> Frame:
         if len(joints) > limits.max_joints:
             raise LimitExceeded(f"frame for stream {stream!r:.60} names {len(joints)} joints; the limit "
                                 f"is max_joints={limits.max_joints}", reason="too_many_joints")
-    _check_len(skeleton, "skeleton id", limits.max_name_len, "max_name_len")
+    check_len(skeleton, "skeleton id", limits.max_name_len, "max_name_len")
     positions = _positions(pos, limits, stream)
     frame = Frame(stream=stream, seq=seq, t=t, positions=positions,
                   joints=None if joints is None else tuple(joints), skeleton=skeleton, units=m.get("units", "m"),
                   up=m.get("up"))
     # After construction the names are known to be str; the unpacker caps bound their size.
     if frame.joints is not None and _longest_name(frame.joints) > limits.max_name_len:
-        _check_len(max(frame.joints, key=len), "joint name", limits.max_name_len, "max_name_len")
+        check_len(max(frame.joints, key=len), "joint name", limits.max_name_len, "max_name_len")
     return frame
 
 
