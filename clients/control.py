@@ -15,14 +15,15 @@ from typing import Any
 
 import zmq
 
+from motionwords.clients import command
 from motionwords.clients.curve import CurveClient
 from motionwords.clients.curve import add_arguments as add_curve_arguments
 from motionwords.clients.curve import from_args as curve_from_args
 from motionwords.protocol import wire
-from motionwords.protocol.errors import MotionwordsError, ProtocolError
-from motionwords.protocol.messages import ControlReply, ControlRequest
+from motionwords.protocol.errors import MotionwordsError, ProtocolError, UsageError
+from motionwords.protocol.messages import CONTROL_COMMANDS, ControlReply, ControlRequest
 
-__all__ = ["request", "add_arguments", "main", "DEFAULT_CONTROL_ENDPOINT"]
+__all__ = ["request", "add_arguments", "run", "main", "DEFAULT_CONTROL_ENDPOINT"]
 
 DEFAULT_CONTROL_ENDPOINT = "tcp://127.0.0.1:5772"
 
@@ -39,6 +40,8 @@ def request(endpoint: str, cmd: str, args: dict[str, Any] | None = None, *, time
     ------
     NoAnswer
         Nothing answered within ``timeout_ms`` (no daemon, wrong endpoint, daemon busy).
+    MotionwordsError
+        ``endpoint`` is not one ZeroMQ can connect to (``localhost:5772`` without ``tcp://``).
     ProtocolError
         The answer was not a control reply.
     """
@@ -48,7 +51,10 @@ def request(endpoint: str, cmd: str, args: dict[str, Any] | None = None, *, time
     if curve is not None:
         curve.apply(sock)
     try:
-        sock.connect(endpoint)
+        try:
+            sock.connect(endpoint)
+        except zmq.ZMQError as exc:
+            raise MotionwordsError(f"cannot connect to {endpoint!r}: {exc}") from exc
         sock.send_multipart(wire.encode(ControlRequest(cmd=cmd, args=args or {}, id=1)))
         if not sock.poll(timeout_ms, zmq.POLLIN):
             raise NoAnswer(f"no daemon answered on {endpoint} within {timeout_ms} ms "
@@ -64,7 +70,7 @@ def request(endpoint: str, cmd: str, args: dict[str, Any] | None = None, *, time
 def _parse_arg(item: str) -> tuple[str, Any]:
     key, sep, raw = item.partition("=")
     if not sep or not key:
-        raise MotionwordsError(f"argument {item!r} is not KEY=VALUE")
+        raise UsageError(f"argument {item!r} is not KEY=VALUE")
     try:
         value = tomllib.loads(f"x = {raw}")["x"]
     except tomllib.TOMLDecodeError:
@@ -73,14 +79,14 @@ def _parse_arg(item: str) -> tuple[str, Any]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("cmd", metavar="COMMAND",
-                        help="ping, status, list_streams, list_clips, get_params, set_params, "
-                        "reset_stream, reload, declare_skeleton, forget_skeleton")
+    parser.add_argument("cmd", metavar="COMMAND", help=", ".join(CONTROL_COMMANDS) + " (protocol/SPEC.md)")
     parser.add_argument("args", nargs="*", metavar="KEY=VALUE",
                         help="command arguments, e.g. set_params top_k=3 enter=0.6; lists as joints=[\"a\",\"b\"]")
-    parser.add_argument("--endpoint", default=DEFAULT_CONTROL_ENDPOINT, help=f"default {DEFAULT_CONTROL_ENDPOINT}")
-    parser.add_argument("--timeout-ms", type=int, default=2000, help="how long to wait for the reply")
-    parser.add_argument("--all", dest="all_endpoints", action="append", metavar="ENDPOINTS",
+    parser.add_argument("--endpoint", type=command.zmq_endpoints, default=DEFAULT_CONTROL_ENDPOINT,
+                        help=f"the daemon's control endpoint (default {DEFAULT_CONTROL_ENDPOINT})")
+    parser.add_argument("--timeout-ms", type=command.positive_int, default=2000, metavar="MS",
+                        help="how long to wait for the reply (default 2000)")
+    parser.add_argument("--all", type=command.zmq_endpoints, dest="all_endpoints", action="append", metavar="ENDPOINTS",
                         help="status only: ask every daemon's control endpoint (comma list or repeated) and "
                         "print the sums, each daemon's reply and the ones that did not answer")
     add_curve_arguments(parser)
@@ -123,12 +129,18 @@ def status_all(endpoints: list[str], *, timeout_ms: int = 2000, curve: CurveClie
     return out
 
 
-def main(args: argparse.Namespace) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """``motionwords ctl`` on its own; exit 0, 1 (no answer, refused) or 2 (usage)."""
+    return command.run_main("motionwords ctl", add_arguments, run, argv, __doc__)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Send the command; 0 when the daemon (every daemon, with ``--all``) answered ok, else 1."""
     if args.all_endpoints:
         from motionwords.clients.proxy import split_endpoints
 
         if args.cmd != "status":
-            raise MotionwordsError(f"--all works with status only (ctl addresses one daemon otherwise); got {args.cmd}")
+            raise UsageError(f"--all works with status only (ctl addresses one daemon otherwise); got {args.cmd}")
         summary = status_all(split_endpoints(args.all_endpoints), timeout_ms=args.timeout_ms,
                              curve=curve_from_args(args))
         print(json.dumps(summary, indent=2, default=str))

@@ -18,7 +18,7 @@ from pathlib import Path
 import zmq
 import zmq.auth
 
-from motionwords.protocol.errors import MotionwordsError
+from motionwords.protocol.errors import MotionwordsError, UsageError
 
 __all__ = ["CurveClient", "add_arguments", "from_args"]
 
@@ -74,6 +74,6 @@ def from_args(args: argparse.Namespace) -> CurveClient | None:
     if server is None and client is None:
         return None
     if server is None or client is None:
-        raise MotionwordsError("CURVE needs both --server-key (the daemon's server.key) and --client-key "
-                               "(this client's .key_secret)")
+        raise UsageError("CURVE needs both --server-key (the daemon's server.key) and --client-key "
+                         "(this client's .key_secret)")
     return CurveClient.from_files(server, client)

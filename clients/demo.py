@@ -22,17 +22,17 @@ from collections import Counter, defaultdict, deque
 from collections.abc import MutableSequence
 from pathlib import Path
 
-from motionwords.clients import synth
+from motionwords.clients import command, synth
 from motionwords.clients.control import NoAnswer, request
 from motionwords.clients.monitor import Monitor, format_event
 from motionwords.clients.replay import Replayer
-from motionwords.clients.schedule import load_sources
+from motionwords.clients.schedule import Source, load_sources
 from motionwords.clients.signals import stop_on_signals
 from motionwords.protocol.bvh import write_bvh
-from motionwords.protocol.errors import MotionwordsError
+from motionwords.protocol.errors import MotionwordsError, UsageError
 from motionwords.protocol.messages import Event, Rank
 
-__all__ = ["add_arguments", "main", "run_demo"]
+__all__ = ["add_arguments", "run", "main", "run_demo"]
 
 DAEMON_START_TIMEOUT_S = 30.0
 
@@ -40,10 +40,12 @@ DAEMON_START_TIMEOUT_S = 30.0
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workdir", metavar="DIR", help="keep the library, index and queries here "
                         "(default: a temporary folder, removed at the end)")
-    parser.add_argument("--variations", type=int, default=4, help="library clips per action (default 4)")
-    parser.add_argument("--performers", type=int, default=len(synth.ACTIONS),
-                        help=f"held-out clips replayed at once (default {len(synth.ACTIONS)}, one per action)")
-    parser.add_argument("--speed", type=float, default=1.0, help="replay speed (default real time)")
+    parser.add_argument("--variations", type=int, default=4, metavar="N", help="library clips per action (default 4)")
+    parser.add_argument("--performers", type=int, default=len(synth.ACTIONS), metavar="N",
+                        help=f"held-out clips replayed at once (1..{len(synth.ACTIONS)}; default "
+                        f"{len(synth.ACTIONS)}, one per action)")
+    parser.add_argument("--speed", type=command.number_in(lo=0.0, lo_open=True), default=1.0, metavar="F",
+                        help="replay speed (default 1: real time)")
     parser.add_argument("--write-library", metavar="DIR",
                         help="only write the demo library (BVH + labels.csv) to DIR and exit")
     parser.add_argument("--view", action="store_true",
@@ -52,7 +54,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="where --view serves the page (default 127.0.0.1:8765)")
 
 
-def main(args: argparse.Namespace) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """``motionwords demo`` on its own; exit 0 (every performer recognised), 1 (not all, or the daemon
+    failed) or 2 (usage)."""
+    return command.run_main("motionwords demo", add_arguments, run, argv, __doc__)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Write the library only (``--write-library``) or run the whole demo (:func:`run_demo`)."""
     if args.write_library:
         paths = synth.write_library(args.write_library, synth.library_specs(args.variations, seed=0))
         print(f"demo library: {len(paths)} clips written to {args.write_library}")
@@ -86,67 +95,32 @@ def run_demo(*, workdir: str | None = None, n_variations: int = 4, n_performers:
     With ``view`` (``HOST:PORT``) the stage view is served there too and the performers
     loop until ``stop`` is set (by Ctrl-C or SIGTERM when ``stop`` is None): someone is
     watching the page, so the demo lasts as long as they do.
-    """
-    from motionwords.daemon.build import build_index
-    from motionwords.daemon.config import load_config
 
+    Raises
+    ------
+    UsageError
+        ``n_performers`` outside 1..8.
+    MotionwordsError
+        The daemon exited or did not answer before it was ready.
+    """
     if not 1 <= n_performers <= len(synth.ACTIONS):
-        raise MotionwordsError(f"--performers must be in 1..{len(synth.ACTIONS)}, got {n_performers}")
+        raise UsageError(f"--performers must be in 1..{len(synth.ACTIONS)}, got {n_performers}")
     tmp = None if workdir else tempfile.mkdtemp(prefix="mw-demo-")
     root = Path(tmp) if tmp is not None else Path(str(workdir))
     t_start = time.perf_counter()
     try:
-        library, queries, index = root / "library", root / "queries", root / "index"
         root.mkdir(parents=True, exist_ok=True)
-        specs = synth.library_specs(n_variations, seed=0)
-        synth.write_library(library, specs, overwrite=True)
-        print(f"[demo] library: {len(specs)} clips of {len(synth.ACTIONS)} actions "
-              f"({', '.join(synth.ACTIONS)}) in {library}", file=out)
-        config = load_config(None, {"build.cache_dir": str(root / "cache")})
-        summary = build_index([library], index, config.build, labels_csv=library / "labels.csv", progress=None)
-        print(f"[demo] index: {summary.n_clips} clips, {summary.n_frames} frames, {summary.n_words} words, "
-              f"{summary.n_docs} documents -> {index}", file=out)
-
-        queries.mkdir(exist_ok=True)
-        held_out = synth.query_specs(seed=1)[:n_performers]
-        truth = {}
-        for spec in held_out:
-            stream = f"performer-{spec.action}"
-            write_bvh(queries / f"{stream}.bvh", synth.generate(spec))
-            truth[stream] = spec.action
-        sources = load_sources(sorted(queries.glob("*.bvh")))
-
+        index = _build_library(root, n_variations, out)
+        truth, sources = _write_performers(root / "queries", n_performers)
         endpoints = {name: f"ipc://{root}/{name}.sock" for name in ("frames", "results", "control")}
-        cmd = [sys.executable, "-m", "motionwords.daemon.cli", "serve", "--index", str(index),
-               "--set", f'zmq.frames="{endpoints["frames"]}"', "--set", f'zmq.results="{endpoints["results"]}"',
-               "--set", f'zmq.control="{endpoints["control"]}"', "--set", "osc.enabled=false",
-               "--set", "osc.destinations=[]", "--set", "service.log_level=\"WARNING\""]
-        daemon = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
-        viewer = None
+        daemon = subprocess.Popen(_serve_command(index, endpoints), stdin=subprocess.DEVNULL)
         try:
             _wait_ready(daemon, endpoints["control"])
             print(f"[demo] daemon running (pid {daemon.pid}); replaying {len(sources)} held-out performers "
                   f"at {speed:g}x: {', '.join(sorted(truth))}", file=out)
-            if view is not None:
-                from motionwords.clients.view import ViewServer
-
-                viewer = ViewServer(endpoints["results"], endpoints["control"], view, index)
-                print(f"[demo] stage view: open {viewer.start()} (the performers loop; Ctrl-C ends the demo)",
-                      file=out, flush=True)
-                stop = stop or threading.Event()
-                with stop_on_signals(stop):
-                    ranks, events = _replay_and_watch(sources, endpoints, speed, out, stop)
-            else:
-                ranks, events = _replay_and_watch(sources, endpoints, speed, out)
+            ranks, events = _perform(sources, endpoints, speed, out, index, view, stop)
         finally:
-            if viewer is not None:
-                viewer.stop()
-            daemon.send_signal(signal.SIGTERM)
-            try:
-                code = daemon.wait(10)
-            except subprocess.TimeoutExpired:
-                daemon.kill()
-                code = daemon.wait()
+            code = _stop_daemon(daemon)
         n_right = _report(truth, ranks, events, out)
         print(f"[demo] daemon stopped (exit {code}); {n_right}/{len(truth)} performers recognised; "
               f"{time.perf_counter() - t_start:.1f} s in all", file=out)
@@ -154,6 +128,70 @@ def run_demo(*, workdir: str | None = None, n_variations: int = 4, n_performers:
     finally:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _build_library(root: Path, n_variations: int, out) -> Path:
+    """Write the demo library under ``root/library`` and build its index in ``root/index``."""
+    from motionwords.daemon.build import build_index
+    from motionwords.daemon.config import load_config
+
+    library, index = root / "library", root / "index"
+    specs = synth.library_specs(n_variations, seed=0)
+    synth.write_library(library, specs, overwrite=True)
+    print(f"[demo] library: {len(specs)} clips of {len(synth.ACTIONS)} actions "
+          f"({', '.join(synth.ACTIONS)}) in {library}", file=out)
+    config = load_config(None, {"build.cache_dir": str(root / "cache")})
+    summary = build_index([library], index, config.build, labels_csv=library / "labels.csv", progress=None)
+    print(f"[demo] index: {summary.n_clips} clips, {summary.n_frames} frames, {summary.n_words} words, "
+          f"{summary.n_docs} documents -> {index}", file=out)
+    return index
+
+
+def _write_performers(queries: Path, n_performers: int) -> tuple[dict[str, str], list[Source]]:
+    """The held-out clips as BVH in ``queries``: stream -> true action, and their sources."""
+    queries.mkdir(exist_ok=True)
+    truth = {}
+    for spec in synth.query_specs(seed=1)[:n_performers]:
+        stream = f"performer-{spec.action}"
+        write_bvh(queries / f"{stream}.bvh", synth.generate(spec))
+        truth[stream] = spec.action
+    return truth, load_sources(sorted(queries.glob("*.bvh")))
+
+
+def _serve_command(index: Path, endpoints: dict[str, str]) -> list[str]:
+    """``motionwords serve`` on the demo's private IPC endpoints, OSC off, warnings only."""
+    return [sys.executable, "-m", "motionwords.daemon.cli", "serve", "--index", str(index),
+            "--set", f'zmq.frames="{endpoints["frames"]}"', "--set", f'zmq.results="{endpoints["results"]}"',
+            "--set", f'zmq.control="{endpoints["control"]}"', "--set", "osc.enabled=false",
+            "--set", "osc.destinations=[]", "--set", "service.log_level=\"WARNING\""]
+
+
+def _perform(sources: list[Source], endpoints: dict[str, str], speed: float, out, index: Path,
+             view: str | None, stop: threading.Event | None) -> tuple[dict[str, MutableSequence[Rank]], list[Event]]:
+    """Replay the performers and watch the results; with ``view``, serve the page and loop until ``stop``."""
+    if view is None:
+        return _replay_and_watch(sources, endpoints, speed, out)
+    from motionwords.clients.view import ViewServer
+
+    viewer = ViewServer(endpoints["results"], endpoints["control"], view, index)
+    try:
+        print(f"[demo] stage view: open {viewer.start()} (the performers loop; Ctrl-C ends the demo)",
+              file=out, flush=True)
+        stop = stop or threading.Event()
+        with stop_on_signals(stop):
+            return _replay_and_watch(sources, endpoints, speed, out, stop)
+    finally:
+        viewer.stop()
+
+
+def _stop_daemon(daemon: subprocess.Popen) -> int:
+    """SIGTERM, then its exit code (killed after 10 s)."""
+    daemon.send_signal(signal.SIGTERM)
+    try:
+        return daemon.wait(10)
+    except subprocess.TimeoutExpired:
+        daemon.kill()
+        return daemon.wait()
 
 
 def _wait_ready(daemon: subprocess.Popen, control: str) -> None:

@@ -24,6 +24,7 @@ from typing import Any, TextIO
 
 import zmq
 
+from motionwords.clients import command
 from motionwords.clients.control import DEFAULT_CONTROL_ENDPOINT, request
 from motionwords.clients.curve import CurveClient
 from motionwords.clients.curve import add_arguments as add_curve_arguments
@@ -262,28 +263,33 @@ class TerminalView:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``motionwords monitor`` flags."""
-    parser.add_argument("--endpoint", action="append", metavar="ENDPOINT",
+    parser.add_argument("--endpoint", type=command.zmq_endpoints, action="append", metavar="ENDPOINT",
                         help=f"daemon results endpoint (default {DEFAULT_RESULTS_ENDPOINT}); repeat it or give "
                         "a comma list to watch several daemons as one feed, or point it at `motionwords proxy`")
-    parser.add_argument("--control", action="append", metavar="ENDPOINT",
+    parser.add_argument("--control", type=command.zmq_endpoints, action="append", metavar="ENDPOINT",
                         help=f"daemon control endpoint, pinged first (default {DEFAULT_CONTROL_ENDPOINT}); "
                         "repeatable or a comma list, one per daemon")
     parser.add_argument("--stream", dest="streams", nargs="+", action="extend", metavar="ID",
                         help="only these streams (repeatable)")
     parser.add_argument("--json", action="store_true", help="one JSON object per line, flushed per line")
-    parser.add_argument("--count", type=int, metavar="N", help="stop after N messages")
-    parser.add_argument("--duration-s", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument("--count", type=command.positive_int, metavar="N", help="stop after N messages")
+    parser.add_argument("--duration-s", type=command.number_in(lo=0.0, lo_open=True), metavar="S",
+                        help="stop after S seconds")
     parser.add_argument("--no-events", action="store_true", help="rankings only")
     parser.add_argument("--status", action="store_true", help="also the daemon's status messages")
     parser.add_argument("--no-ping", action="store_true", help="skip the control ping (a non-daemon publisher)")
-    parser.add_argument("--ping-timeout-ms", type=int, default=1500, help="control ping timeout (default 1500)")
+    parser.add_argument("--ping-timeout-ms", type=command.positive_int, default=1500, metavar="MS",
+                        help="control ping timeout (default 1500)")
     add_curve_arguments(parser)
 
 
-def main(args: argparse.Namespace) -> int:
-    """Run ``motionwords monitor``; 0 when done or interrupted, 2 when no daemon answers."""
-    if args.count is not None and args.count < 1:
-        raise MotionwordsError(f"--count must be >= 1, got {args.count}")
+def main(argv: list[str] | None = None) -> int:
+    """``motionwords monitor`` on its own; exit 0 (done or interrupted), 1 (no daemon answers) or 2 (usage)."""
+    return command.run_main("motionwords monitor", add_arguments, run, argv, __doc__)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Watch until ``--count``/``--duration-s`` or Ctrl-C (0); 1 when no daemon answers the ping."""
     curve = curve_from_args(args)
     endpoints = split_endpoints(args.endpoint) or [DEFAULT_RESULTS_ENDPOINT]
     if not args.no_ping:
@@ -291,8 +297,7 @@ def main(args: argparse.Namespace) -> int:
             try:
                 check_daemon(control, args.ping_timeout_ms, curve=curve)
             except MotionwordsError as exc:
-                print(f"motionwords monitor: {exc}; results endpoint(s) {','.join(endpoints)}", file=sys.stderr)
-                return 2
+                raise MotionwordsError(f"{exc}; results endpoint(s) {','.join(endpoints)}") from exc
     out = sys.stdout
     stop = threading.Event()
     with stop_on_signals(stop), Monitor(endpoints, args.streams, events=not args.no_events,

@@ -21,11 +21,12 @@ from collections.abc import Sequence
 
 import zmq
 
+from motionwords.clients import command
 from motionwords.clients.signals import stop_on_signals
 from motionwords.protocol.endpoints import is_loopback_endpoint
-from motionwords.protocol.errors import MotionwordsError
+from motionwords.protocol.errors import MotionwordsError, UsageError
 
-__all__ = ["DEFAULT_BACKEND", "Proxy", "split_endpoints", "add_arguments", "main"]
+__all__ = ["DEFAULT_BACKEND", "Proxy", "split_endpoints", "add_arguments", "run", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -77,10 +78,10 @@ class Proxy:
                  context: zmq.Context | None = None) -> None:
         self.frontends = split_endpoints(frontends)
         if not self.frontends:
-            raise MotionwordsError("proxy: no --frontend given (the daemons' results endpoints)")
+            raise UsageError("no --frontend given (the daemons' results endpoints)")
         if not allow_remote and not is_loopback_endpoint(backend):
-            raise MotionwordsError(f"proxy: --backend {backend!r} is not loopback; pass --allow-remote to "
-                                   "serve the merged results to other machines (they are not authenticated)")
+            raise UsageError(f"--backend {backend!r} is not loopback; pass --allow-remote to "
+                             "serve the merged results to other machines (they are not authenticated)")
         self.backend = backend
         self.backend_endpoint = ""
         self._own_context = context is None
@@ -107,7 +108,7 @@ class Proxy:
             xpub.bind(self.backend)
         except zmq.ZMQError as exc:
             self.close()
-            raise MotionwordsError(f"proxy: cannot set up {self.frontends} -> {self.backend}: {exc}") from exc
+            raise MotionwordsError(f"cannot set up the proxy {self.frontends} -> {self.backend}: {exc}") from exc
         self.backend_endpoint = xpub.getsockopt_string(zmq.LAST_ENDPOINT)
         control.bind(self._control_endpoint)
 
@@ -158,16 +159,21 @@ class Proxy:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``motionwords proxy`` flags."""
-    parser.add_argument("--frontend", action="append", required=True, metavar="ENDPOINT",
+    parser.add_argument("--frontend", type=command.zmq_endpoints, action="append", required=True, metavar="ENDPOINT",
                         help="a daemon's results endpoint, e.g. tcp://10.0.0.5:5771 (repeatable, or a comma list)")
-    parser.add_argument("--backend", default=DEFAULT_BACKEND,
+    parser.add_argument("--backend", type=command.zmq_endpoints, default=DEFAULT_BACKEND, metavar="ENDPOINT",
                         help=f"where subscribers connect for the merged results (default {DEFAULT_BACKEND})")
     parser.add_argument("--allow-remote", action="store_true",
                         help="allow a --backend that is not loopback (the feed is not authenticated)")
 
 
-def main(args: argparse.Namespace) -> int:
-    """Run ``motionwords proxy`` until SIGTERM/SIGINT; 0 on a clean stop, 1 if the proxy failed."""
+def main(argv: list[str] | None = None) -> int:
+    """``motionwords proxy`` on its own; exit 0 (clean stop), 1 (the proxy failed) or 2 (usage)."""
+    return command.run_main("motionwords proxy", add_arguments, run, argv, __doc__)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Forward until SIGTERM/SIGINT; 0 on a clean stop, 1 if the proxy failed."""
     stop = threading.Event()
     with stop_on_signals(stop):
         proxy = Proxy(args.frontend, args.backend, allow_remote=args.allow_remote).start()
@@ -178,6 +184,5 @@ def main(args: argparse.Namespace) -> int:
         finally:
             proxy.stop()
     if proxy.error is not None:
-        print(f"motionwords proxy: error: {proxy.error}", file=sys.stderr)
-        return 1
+        raise MotionwordsError(str(proxy.error))
     return 0

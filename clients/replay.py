@@ -15,7 +15,6 @@ import argparse
 import logging
 import math
 import socket
-import sys
 import threading
 import time
 from collections.abc import Sequence
@@ -23,17 +22,19 @@ from dataclasses import dataclass
 
 import zmq
 
-from motionwords.clients.control import NoAnswer, request
+from motionwords.clients import command
+from motionwords.clients.control import request
 from motionwords.clients.curve import CurveClient
 from motionwords.clients.curve import add_arguments as add_curve_arguments
 from motionwords.clients.curve import from_args as curve_from_args
 from motionwords.clients.schedule import FrameSchedule, Source, frame_schedule, load_sources
 from motionwords.clients.signals import stop_on_signals
-from motionwords.protocol import osc, wire
-from motionwords.protocol.errors import MotionwordsError, ProtocolError
+from motionwords.protocol import endpoints, osc, wire
+from motionwords.protocol.errors import MotionwordsError, ProtocolError, UsageError
 from motionwords.protocol.messages import Frame
 
-__all__ = ["DEFAULT_FRAMES_ENDPOINT", "ReplayStats", "Replayer", "parse_host_port", "add_arguments", "main"]
+__all__ = ["DEFAULT_FRAMES_ENDPOINT", "ReplayStats", "Replayer", "parse_host_port", "add_arguments", "run",
+           "main"]
 
 log = logging.getLogger(__name__)
 
@@ -80,16 +81,12 @@ class ReplayStats:
 
 
 def parse_host_port(text: str) -> tuple[str, int]:
-    """``"HOST:PORT"`` (``"[::1]:5773"`` for IPv6) -> ``(host, port)``.
+    """An OSC destination ``"HOST:PORT"`` (``"[::1]:5773"`` for IPv6) -> ``(host, port)``, port 1..65535.
 
     >>> parse_host_port("127.0.0.1:5773")
     ('127.0.0.1', 5773)
     """
-    host, sep, port = text.rpartition(":")
-    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise MotionwordsError(f"OSC destination must be HOST:PORT with a port in 1..65535, got {text!r}")
-    return host, int(port)
+    return endpoints.parse_host_port(text, key="OSC destination", port_zero=False, error=MotionwordsError)
 
 
 class _ZmqSender:
@@ -234,7 +231,7 @@ class Replayer:
 
         Raises
         ------
-        NoAnswer
+        motionwords.clients.control.NoAnswer
             ``control`` was given and no daemon answered the ping.
         MotionwordsError
             A parameter out of range.
@@ -243,7 +240,8 @@ class Replayer:
         stop = stop or threading.Event()
         if self.control is not None:
             self._ping()
-        sender = _OscSender(self.osc) if self.osc is not None else _ZmqSender(self.endpoint, fast, self.context, self.curve)
+        sender = (_OscSender(self.osc) if self.osc is not None
+                  else _ZmqSender(self.endpoint, fast, self.context, self.curve))
         stats = ReplayStats(n_streams=len(sources))
         try:
             if isinstance(sender, _ZmqSender):
@@ -305,32 +303,45 @@ class Replayer:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``motionwords replay`` flags."""
     parser.add_argument("files", nargs="+", metavar="FILES_OR_DIRS", help="BVH files or folders (one stream each)")
-    parser.add_argument("--endpoint", default=DEFAULT_FRAMES_ENDPOINT,
+    parser.add_argument("--endpoint", type=command.zmq_endpoints, default=DEFAULT_FRAMES_ENDPOINT,
                         help=f"daemon frames endpoint (default {DEFAULT_FRAMES_ENDPOINT})")
     parser.add_argument("--osc", metavar="HOST:PORT", help="send OSC bundles over UDP there instead of ZeroMQ")
-    parser.add_argument("--control", metavar="ENDPOINT", help="ping the daemon's control endpoint first")
-    parser.add_argument("--speed", type=float, default=1.0, help="playback rate (default 1)")
+    parser.add_argument("--control", type=command.zmq_endpoints, metavar="ENDPOINT",
+                        help="ping the daemon's control endpoint first")
+    parser.add_argument("--speed", type=command.number_in(lo=0.0, lo_open=True), default=1.0, metavar="F",
+                        help="playback rate (default 1)")
     parser.add_argument("--fast", action="store_true", help="as fast as the daemon takes them (bounded window)")
     parser.add_argument("--loop", action="store_true", help="start each file over at its end (seq and t go on)")
-    parser.add_argument("--start-s", type=float, default=0.0, metavar="S", help="skip the first S seconds")
+    parser.add_argument("--start-s", type=command.number_in(lo=0.0), default=0.0, metavar="S",
+                        help="skip the first S seconds")
     parser.add_argument("--stream", metavar="ID", help="stream id (one file) or prefix ID-1, ID-2... (several)")
     parser.add_argument("--units", default="auto", choices=("auto", "unknown", "m", "cm", "mm", "in"),
                         help="units to declare (default auto: guessed from body height, else unknown)")
-    parser.add_argument("--drop", type=float, default=0.0, metavar="P", help="drop frames with probability P")
-    parser.add_argument("--jitter-ms", type=float, default=0.0, metavar="MS", help="random send delay up to MS")
-    parser.add_argument("--seed", type=int, help="seed for --drop and --jitter-ms")
-    parser.add_argument("--duration-s", type=float, metavar="S", help="send S seconds of motion per stream")
-    parser.add_argument("--connect-wait-s", type=float, default=1.0, metavar="S",
+    parser.add_argument("--drop", type=command.number_in(lo=0.0, hi=1.0, hi_open=True), default=0.0, metavar="P",
+                        help="drop frames with probability P")
+    parser.add_argument("--jitter-ms", type=command.number_in(lo=0.0), default=0.0, metavar="MS",
+                        help="random send delay up to MS")
+    parser.add_argument("--seed", type=command.non_negative_int, help="seed for --drop and --jitter-ms")
+    parser.add_argument("--duration-s", type=command.number_in(lo=0.0, lo_open=True), metavar="S",
+                        help="send S seconds of motion per stream")
+    parser.add_argument("--connect-wait-s", type=command.number_in(lo=0.0), default=1.0, metavar="S",
                         help="wait up to S for the daemon's subscription (default 1)")
-    parser.add_argument("--ping-timeout-ms", type=int, default=1500, help="--control ping timeout (default 1500)")
+    parser.add_argument("--ping-timeout-ms", type=command.positive_int, default=1500, metavar="MS",
+                        help="--control ping timeout (default 1500)")
     parser.add_argument("--quiet", action="store_true", help="no progress and no summary line")
     add_curve_arguments(parser)
 
 
-def main(args: argparse.Namespace) -> int:
-    """Run ``motionwords replay``; 0 when done or interrupted, 2 when no daemon answers ``--control``."""
-    if args.osc is not None:
-        parse_host_port(args.osc)  # a bad destination fails before the files are read
+def main(argv: list[str] | None = None) -> int:
+    """``motionwords replay`` on its own; exit 0 (done or interrupted), 1 (no daemon answers ``--control``,
+    a file that cannot be read) or 2 (usage)."""
+    return command.run_main("motionwords replay", add_arguments, run, argv, __doc__)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Replay the files until they end (or ``--loop`` until Ctrl-C); 0, or raise for the exit code."""
+    if args.osc is not None:  # a bad destination fails before the files are read
+        endpoints.parse_host_port(args.osc, key="--osc", port_zero=False, error=UsageError)
     sources = load_sources(args.files, args.stream, args.start_s, args.units)
     replayer = Replayer(args.endpoint, osc=args.osc, control=args.control, connect_wait_s=args.connect_wait_s,
                         control_timeout_ms=args.ping_timeout_ms, curve=curve_from_args(args))
@@ -343,9 +354,6 @@ def main(args: argparse.Namespace) -> int:
             stats = replayer.run(sources, speed=args.speed, fast=args.fast, loop=args.loop,
                                  duration_s=args.duration_s, drop=args.drop, jitter_ms=args.jitter_ms,
                                  seed=args.seed, stop=stop)
-    except NoAnswer as exc:
-        print(f"motionwords replay: {exc}", file=sys.stderr)
-        return 2
     finally:
         log.setLevel(level)
     if not args.quiet:

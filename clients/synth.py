@@ -6,7 +6,8 @@ run, jump, wave, squat, kick, punch and bow. Every channel is a continuous funct
 of time (no per-frame randomness), so a clip at 120 Hz is the 30 Hz clip sampled
 more densely, and the same :class:`ClipSpec` always gives the same values. Poses are
 set as anatomical angles per frame (hip flexion, knee flexion, arm elevation...; each
-action's curves live in :mod:`motionwords.clients.synth_actions`) and written straight
+action's curves live in :mod:`motionwords.clients.synth_actions`, the rig's joint table and
+rotations in :mod:`motionwords.clients.synth_rig`) and written straight
 as ZXY Euler channels; the body is lifted so its lowest foot point touches the floor,
 optionally mirrored (left-handed performer), turned to the heading and written as BVH
 through :mod:`motionwords.protocol.bvh`. This module makes data for ``motionwords demo``
@@ -31,12 +32,27 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from motionwords.clients import command
 from motionwords.clients.synth_actions import POSE_FUNCTIONS
+from motionwords.clients.synth_rig import (
+    HEEL,
+    JOINT_INDEX,
+    JOINT_NAMES,
+    MIRROR,
+    MIRROR_R,
+    MIRROR_ZXY,
+    TOE_TIP,
+    euler_zxy,
+    fk,
+    rot,
+    scaled_skeleton,
+    zxy_matrices,
+)
 from motionwords.protocol.bvh import Motion, Skeleton, format_bvh, write_bvh
 from motionwords.protocol.errors import ConfigError, MotionwordsError
 
 __all__ = ["ACTIONS", "ClipSpec", "skeleton", "generate", "library_specs", "query_specs",
-           "write_library", "main"]
+           "write_library", "add_arguments", "run", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -46,45 +62,7 @@ ACTIONS: tuple[str, ...] = ("walk", "run", "jump", "wave", "squat", "kick", "pun
 BASE_HZ: dict[str, float] = {"walk": 0.9, "run": 1.35, "jump": 0.6, "wave": 1.6,
                              "squat": 0.4, "kick": 0.5, "punch": 0.8, "bow": 0.33}
 
-ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
-ROT_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
 LABEL_COLUMNS = ("file", "label", "speed", "size", "style", "heading_deg", "frames", "fps")
-
-# (name, parent, T-pose offset in cm at size 1). The right side is the mirror image
-# (x -> -x) of the left. With the root at 94 cm the toes touch y = 0 and the top of
-# the head is at 169 cm.
-_AXIAL = (("Hips", None, (0, 0, 0)), ("Spine", "Hips", (0, 10, 0)), ("Chest", "Spine", (0, 15, 0)),
-          ("Neck", "Chest", (0, 22, 0)), ("Head", "Neck", (0, 10, 0)))
-_ARM = (("Shoulder", "Chest", (2, 19, 0)), ("UpperArm", "Shoulder", (15, 0, 0)),
-        ("LowerArm", "UpperArm", (29, 0, 0)), ("Hand", "LowerArm", (25, 0, 0)))
-_LEG = (("UpperLeg", "Hips", (9, -5, 0)), ("LowerLeg", "UpperLeg", (0, -42, 0)),
-        ("Foot", "LowerLeg", (0, -42, 0)), ("Toes", "Foot", (0, -5, 12)))
-
-
-def _sided(chain, side):
-    sign = 1 if side == "Left" else -1
-    return tuple((side + n, p if p in ("Chest", "Hips") else side + p, (sign * o[0], o[1], o[2]))
-                 for n, p, o in chain)
-
-
-_JOINTS = (_AXIAL + _sided(_ARM, "Left") + _sided(_ARM, "Right")
-           + _sided(_LEG, "Left") + _sided(_LEG, "Right"))
-JOINT_NAMES: tuple[str, ...] = tuple(j[0] for j in _JOINTS)
-_IDX = {n: i for i, n in enumerate(JOINT_NAMES)}
-_PARENTS = np.array([-1] + [_IDX[p] for _, p, _ in _JOINTS[1:]], dtype=np.int32)
-_OFFSETS = np.array([o for _, _, o in _JOINTS], dtype=np.float64)
-_END_SITES = (("Head", (0, 18, 0)), ("LeftHand", (18, 0, 0)), ("RightHand", (-18, 0, 0)),
-              ("LeftToes", (0, 0, 6)), ("RightToes", (0, 0, 6)))
-#: A heel point under the ankle in the foot's frame: one of the floor contacts.
-_HEEL = np.array([0.0, -5.0, -5.0])
-_TOE_TIP = np.array(dict(_END_SITES)["LeftToes"], dtype=np.float64)
-# Left/right mirror (x -> -x): joint j of the mirror image moves like joint
-# _MIRROR[j] of the original, with Z and Y angles negated (M R M, M = diag(-1, 1, 1)).
-_MIRROR = np.array([_IDX[n.replace("Left", "#").replace("Right", "Left").replace("#", "Right")]
-                    for n in JOINT_NAMES])
-_MIRROR_ZXY = np.array([-1.0, 1.0, -1.0])
-_MIRROR_R = np.array([[1.0, -1.0, -1.0], [-1.0, 1.0, 1.0], [-1.0, 1.0, 1.0]])
-
 
 @dataclass(frozen=True, slots=True)
 class ClipSpec:
@@ -156,52 +134,7 @@ def skeleton(size: float = 1.0) -> Skeleton:
     """
     if not (_is_finite(size) and size > 0):
         raise ConfigError(f"must be a finite number > 0, got {size!r}", key="size")
-    return _skeleton(float(size))
-
-
-def _skeleton(size: float) -> Skeleton:
-    offsets = _OFFSETS * size
-    offsets.flags.writeable = False
-    return Skeleton(
-        names=JOINT_NAMES, parents=_PARENTS.copy(), offsets=offsets,
-        channels=(ROOT_CHANNELS,) + (ROT_CHANNELS,) * (len(JOINT_NAMES) - 1),
-        end_sites=tuple((_IDX[j], (float(o[0]) * size, float(o[1]) * size, float(o[2]) * size)) for j, o in _END_SITES))
-
-
-# --- kinematics glossary: R local rotation (n, 3, 3), G global rotation, P position.
-def _rot(axis: str, deg: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Rotation matrices ``(n, 3, 3)`` about ``axis`` by ``deg`` degrees (right-handed)."""
-    a = np.radians(deg)
-    c, s = np.cos(a), np.sin(a)
-    i, j, k = {"x": (1, 2, 0), "y": (2, 0, 1), "z": (0, 1, 2)}[axis]
-    R = np.zeros(a.shape + (3, 3))
-    R[..., k, k] = 1.0
-    R[..., i, i] = c
-    R[..., j, j] = c
-    R[..., i, j] = -s
-    R[..., j, i] = s
-    return R
-
-
-def _euler_zxy(R: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Degrees ``(..., 3)`` in channel order (Z, X, Y) with ``R = Rz @ Rx @ Ry``."""
-    # R[2,1] = sin x; the other two come from the row/column that keep cos x as a factor.
-    x = np.arcsin(np.clip(R[..., 2, 1], -1.0, 1.0))
-    z = np.arctan2(-R[..., 0, 1], R[..., 1, 1])
-    y = np.arctan2(-R[..., 2, 0], R[..., 2, 2])
-    return np.degrees(np.stack([z, x, y], axis=-1))
-
-
-def _fk(R: NDArray[np.float64], offsets: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
-    """Global rotations and positions ``(n, J, 3[, 3])`` with the root at the origin."""
-    G = np.empty_like(R)
-    P = np.zeros(R.shape[:2] + (3,))
-    G[:, 0] = R[:, 0]
-    for j in range(1, R.shape[1]):
-        pj = _PARENTS[j]
-        G[:, j] = G[:, pj] @ R[:, j]
-        P[:, j] = P[:, pj] + G[:, pj] @ offsets[j]
-    return G, P
+    return scaled_skeleton(float(size))
 
 
 def _joint_angles(p: dict, n: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -217,9 +150,9 @@ def _joint_angles(p: dict, n: int) -> tuple[NDArray[np.float64], NDArray[np.floa
     E = np.zeros((n, len(JOINT_NAMES), 3))
 
     def put(name, z=0.0, x=0.0, y=0.0):
-        E[:, _IDX[name]] = np.stack(np.broadcast_arrays(z, x, y, np.zeros(n))[:3], axis=-1)
+        E[:, JOINT_INDEX[name]] = np.stack(np.broadcast_arrays(z, x, y, np.zeros(n))[:3], axis=-1)
 
-    root = _rot("y", g("root_yaw")) @ _rot("x", g("root_pitch")) @ _rot("z", g("root_roll"))
+    root = rot("y", g("root_yaw")) @ rot("x", g("root_pitch")) @ rot("z", g("root_roll"))
     for seg, name in (("spine", "Spine"), ("chest", "Chest")):
         put(name, z=g(seg + "_bend"), x=g(seg + "_flex"), y=g(seg + "_twist"))
     for seg, name in (("neck", "Neck"), ("head", "Head")):
@@ -227,24 +160,19 @@ def _joint_angles(p: dict, n: int) -> tuple[NDArray[np.float64], NDArray[np.floa
     for s, side, sig in (("l_", "Left", 1.0), ("r_", "Right", -1.0)):
         # Left-side conventions; sig flips the Y and Z angles, i.e. conjugates by M.
         put(side + "Shoulder", z=sig * g(s + "clav"))
-        E[:, _IDX[side + "UpperArm"]] = _euler_zxy(
-            _rot("x", -g(s + "arm_flex")) @ _rot("z", -sig * g(s + "arm_lower", 78.0)))
+        E[:, JOINT_INDEX[side + "UpperArm"]] = euler_zxy(
+            rot("x", -g(s + "arm_flex")) @ rot("z", -sig * g(s + "arm_lower", 78.0)))
         put(side + "LowerArm", z=sig * g(s + "elbow_up"), y=-sig * g(s + "elbow_fwd", 8.0))
         put(side + "Hand", z=sig * g(s + "hand_up"))
         hip, knee = g(s + "hip_flex"), g(s + "knee", 3.0)
-        E[:, _IDX[side + "UpperLeg"]] = _euler_zxy(
-            _rot("x", -hip) @ _rot("z", sig * g(s + "hip_abd", 2.0)))
+        E[:, JOINT_INDEX[side + "UpperLeg"]] = euler_zxy(
+            rot("x", -hip) @ rot("z", sig * g(s + "hip_abd", 2.0)))
         put(side + "LowerLeg", x=knee)
         # The ankle keeps the sole parallel to the floor (pelvis pitch included) plus
         # any deliberate push-off or pointing of the foot.
         put(side + "Foot", x=-(knee - hip + g("root_pitch") + g(s + "ankle_extra")))
         put(side + "Toes", x=-g(s + "toe"))
     return root, E
-
-
-def _zxy_matrices(E: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``Rz @ Rx @ Ry`` for angles ``(..., 3)`` in degrees, channel order (Z, X, Y)."""
-    return _rot("z", E[..., 0]) @ _rot("x", E[..., 1]) @ _rot("y", E[..., 2])
 
 
 def _smooth_noise(rng: np.random.Generator, t: NDArray, shape: tuple[int, ...], amp: float):
@@ -289,11 +217,11 @@ def _generate(spec: ClipSpec) -> Motion:
     # wobbles, the same function of time at any rate.
     noise = _smooth_noise(rng, t, (n_joints, 3), amp=1.2)
     E = np.unwrap(E, period=360.0, axis=0) + noise
-    R = _zxy_matrices(E)
+    R = zxy_matrices(E)
     R[:, 0] = root_rot @ R[:, 0]
 
     size = float(spec.size)
-    sk = _skeleton(size)
+    sk = scaled_skeleton(size)
     root = _root_path(R, sk, size, p, plant)
     root[:, [0, 2]] += size * _smooth_noise(rng, t, (2,), amp=0.8)
 
@@ -301,13 +229,13 @@ def _generate(spec: ClipSpec) -> Motion:
     if spec.left_handed:
         # Mirror the finished body-frame pose: exact, noise included, and the floor
         # contact and planted feet carry over because they are mirror-symmetric.
-        E = E[:, _MIRROR] * _MIRROR_ZXY
-        root_rot = root_rot * _MIRROR_R
+        E = E[:, MIRROR] * MIRROR_ZXY
+        root_rot = root_rot * MIRROR_R
         root[:, 0] = -root[:, 0]
-    heading = _rot("y", np.full(n, float(spec.heading_deg)))
+    heading = rot("y", np.full(n, float(spec.heading_deg)))
     R0 = heading @ root_rot
     world = np.einsum("nab,nb->na", heading, root) + [spec.start_x_cm, 0.0, spec.start_z_cm]
-    E[:, 0] = np.unwrap(_euler_zxy(R0), period=360.0, axis=0)
+    E[:, 0] = np.unwrap(euler_zxy(R0), period=360.0, axis=0)
     # Rounded to the 6 decimals BVH text keeps, so the file reads back to these values.
     values = np.round(np.concatenate([world, E.reshape(n, -1)], axis=1), 6)
     return Motion(skeleton=sk, frame_time_s=1.0 / float(spec.rate_hz), values=values)
@@ -320,13 +248,13 @@ def _root_path(R, sk: Skeleton, size: float, p: dict, plant: str | None) -> NDAr
     (``plant`` None) moves the root by the action's travel and sway; otherwise the
     planted ankle(s) stay at their rest floor position and the hips move instead.
     """
-    G, P = _fk(R, sk.offsets)
+    G, P = fk(R, sk.offsets)
     n = R.shape[0]
     contacts = []
     for side in ("Left", "Right"):
-        foot, toes = _IDX[side + "Foot"], _IDX[side + "Toes"]
-        contacts += [P[:, foot] + G[:, foot] @ (_HEEL * size), P[:, toes],
-                     P[:, toes] + G[:, toes] @ (_TOE_TIP * size)]
+        foot, toes = JOINT_INDEX[side + "Foot"], JOINT_INDEX[side + "Toes"]
+        contacts += [P[:, foot] + G[:, foot] @ (HEEL * size), P[:, toes],
+                     P[:, toes] + G[:, toes] @ (TOE_TIP * size)]
     root = np.zeros((n, 3))
     root[:, 1] = -np.min(np.stack(contacts)[..., 1], axis=0) + size * np.broadcast_to(p.get("lift", 0.0), (n,))
     if plant is None:
@@ -335,8 +263,9 @@ def _root_path(R, sk: Skeleton, size: float, p: dict, plant: str | None) -> NDAr
         return root
     sides = {"left": ("Left",), "right": ("Right",), "both": ("Left", "Right")}[plant]
     for side in sides:
-        ankle = _IDX[side + "Foot"]
-        rest = sk.offsets[_IDX[side + "UpperLeg"]] + sk.offsets[_IDX[side + "LowerLeg"]] + sk.offsets[ankle]
+        ankle = JOINT_INDEX[side + "Foot"]
+        rest = (sk.offsets[JOINT_INDEX[side + "UpperLeg"]] + sk.offsets[JOINT_INDEX[side + "LowerLeg"]]
+                + sk.offsets[ankle])
         root[:, [0, 2]] += (rest[[0, 2]] - P[:, ankle][:, [0, 2]]) / len(sides)
     return root
 
@@ -434,28 +363,27 @@ def _needs_write(path: Path, text: str, overwrite: bool) -> bool:
                            "pass overwrite=True (--overwrite) to replace it")
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Write the demo library (or the query clips) to a folder; exit 0, 1 or 2."""
-    parser = argparse.ArgumentParser(prog="python -m motionwords.clients.synth",
-                                     description="Write motionwords' synthetic demo library.")
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags of ``python -m motionwords.clients.synth``."""
     parser.add_argument("out_dir", type=Path, help="folder for <action>_<i>.bvh and labels.csv")
     parser.add_argument("--variations", type=int, default=4, help="people per action (default 4)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the drawn parameters")
     parser.add_argument("--queries", action="store_true", help="write query_specs(seed) instead")
     parser.add_argument("--overwrite", action="store_true", help="replace files with other content")
-    args = parser.parse_args(argv)
-    try:
-        specs = query_specs(args.seed) if args.queries else library_specs(args.variations, args.seed)
-        write_library(args.out_dir, specs, overwrite=args.overwrite)
-    except ConfigError as exc:
-        sys.stderr.write(f"error: {exc}\n")
-        return 2
-    except (MotionwordsError, OSError) as exc:
-        sys.stderr.write(f"error: {exc}\n")
-        return 1
+
+
+def run(args: argparse.Namespace) -> int:
+    """Write the clips; 0, or raise (a bad setting: exit 2; a file in the way or a refused write: 1)."""
+    specs = query_specs(args.seed) if args.queries else library_specs(args.variations, args.seed)
+    write_library(args.out_dir, specs, overwrite=args.overwrite)
     return 0
 
 
+def main(argv: list[str] | None = None) -> int:
+    """Write the demo library (or the query clips) to a folder; exit 0, 1 or 2."""
+    return command.run_main("python -m motionwords.clients.synth", add_arguments, run, argv,
+                            "Write motionwords' synthetic demo library.")
+
+
 if __name__ == "__main__":
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
     sys.exit(main())

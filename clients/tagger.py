@@ -9,62 +9,31 @@ row is shifted back by half the window (the window's centre is what it recognise
 the recording; both modes apply the same rule. A recording that cannot be tagged (not valid
 BVH, a FIFO, a missing path, an empty folder) is reported on stderr, one line naming it, and
 skipped: the others are tagged and the timeline written all the same, and the exit status is
-then 1 (0 when every recording was tagged). The timeline file is written atomically.
+then 1 (0 when every recording was tagged). The timeline file is written atomically. The
+timeline itself (:class:`Tag`, the pairing rule, CSV/JSON) is ``clients/timeline.py``'s, re-exported here.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import csv
-import io
-import json
 import os
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from motionwords.clients import command
 from motionwords.clients.schedule import Source, load_sources
-from motionwords.protocol.errors import MotionwordsError
+from motionwords.clients.timeline import Tag, format_tags, timeline_from_events, write_text_atomic
+from motionwords.protocol.errors import MotionwordsError, UsageError
 from motionwords.protocol.messages import Event, Frame, Rank
 
+if TYPE_CHECKING:
+    from motionwords.daemon.config import Config
+
 __all__ = ["Tag", "timeline_from_events", "stream_in_process", "tag_in_process", "tag_via_daemon", "format_tags",
-           "add_arguments", "main"]
-
-
-@dataclass(frozen=True, slots=True)
-class Tag:
-    """One detected occurrence in a recording (times in seconds of the recording)."""
-
-    recording: str
-    start_s: float
-    end_s: float
-    label: str | None
-    clip: str
-    peak_score: float
-
-
-def timeline_from_events(recording: str, events: Sequence[Event], *, window_s: float,
-                         duration_s: float) -> list[Tag]:
-    """Pair start/end events by id into tags; a start without an end ends at ``duration_s``."""
-    starts: dict[int, Event] = {}
-    tags: list[Tag] = []
-    shift = window_s / 2.0
-
-    def clip_time(t: float) -> float:
-        return round(min(max(t - shift, 0.0), duration_s), 4)
-
-    for e in events:
-        if e.kind == "start":
-            starts[e.event_id] = e
-        elif e.kind == "end" and e.event_id in starts:
-            s = starts.pop(e.event_id)
-            tags.append(Tag(recording, clip_time(s.t), clip_time(e.t), e.label, e.name, round(e.score, 4)))
-    for s in starts.values():
-        tags.append(Tag(recording, clip_time(s.t), round(duration_s, 4), s.label, s.name, round(s.score, 4)))
-    return sorted(tags, key=lambda g: (g.start_s, g.end_s))
+           "write_text_atomic", "add_arguments", "run", "main"]
 
 
 def _frames(source: Source, stream: str):
@@ -101,7 +70,7 @@ def tag_in_process(source: Source, engine, config) -> tuple[list[Tag], int]:
     ----------
     source : Source
         The recording (see :func:`motionwords.clients.schedule.load_sources`).
-    engine : motionwords.daemon.streams.Engine
+    engine : motionwords.daemon.loaded_index.Engine
         The loaded index (``Engine.load(path)``), shared across recordings.
     config : motionwords.daemon.config.Config
         Window, match and stream settings, as the daemon would use them.
@@ -118,100 +87,127 @@ def tag_in_process(source: Source, engine, config) -> tuple[list[Tag], int]:
 
 def tag_via_daemon(source: Source, *, frames: str, results: str, control: str, speed: float = 4.0,
                    timeout_s: float = 10.0) -> tuple[list[Tag], int]:
-    """Tag one recording through a running daemon (ZeroMQ); same result as :func:`tag_in_process`."""
+    """Tag one recording through a running daemon (ZeroMQ); same result as :func:`tag_in_process`.
+
+    The recording is replayed as a stream of its own (``tag-<pid>-<stream>``); once the daemon
+    has taken its last frame the stream is reset, so every open match ends with an event.
+
+    Raises
+    ------
+    MotionwordsError
+        No daemon answers on ``control``, no status message arrives on ``results`` within
+        ``timeout_s``, or the daemon did not take every frame in time.
+    """
     import zmq
 
     from motionwords.clients.control import request
     from motionwords.clients.replay import Replayer
-    from motionwords.protocol import wire
-    from motionwords.protocol.messages import Rank
 
     stream = f"tag-{os.getpid()}-{source.stream}"
     params = request(control, "get_params", timeout_ms=2000)
     if not params.ok:
-        raise MotionwordsError(f"tag: the daemon on {control} refused get_params: {params.error}")
+        raise MotionwordsError(f"the daemon on {control} refused get_params: {params.error}")
     window_s = float(params.result["window_s"])
     ctx = zmq.Context()
-    sub = ctx.socket(zmq.SUB)
-    sub.setsockopt(zmq.LINGER, 0)
-    events: list[Event] = []
-    n_ranks = 0
+    collector = _StreamEvents(ctx, results, stream)
     try:
-        for endpoint in results.split(","):  # several daemons' results (or one proxy)
-            sub.connect(endpoint.strip())
-        for topic in (b"event/" + stream.encode(), b"rank/" + stream.encode(), wire.STATUS_TOPIC):
-            sub.setsockopt(zmq.SUBSCRIBE, topic)
-        _wait_for_status(sub, timeout_s)
-
-        def drain(wait_ms: int) -> None:
-            nonlocal n_ranks
-            while sub.poll(wait_ms):
-                msg = wire.decode(sub.recv_multipart())
-                if isinstance(msg, Event) and msg.stream == stream:
-                    events.append(msg)
-                elif isinstance(msg, Rank) and msg.stream == stream:
-                    n_ranks += 1
-                wait_ms = 0
-
+        collector.wait_for_status(timeout_s)
         renamed = Source(stream=stream, joints=source.joints, positions=source.positions,
                          frame_time_s=source.frame_time_s, start_s=source.start_s, units=source.units,
                          path=source.path)
         stats = Replayer(frames, control=control, context=ctx).run([renamed], speed=speed)
         if stats.n_lost:
-            raise MotionwordsError(f"tag: {stats.n_lost} frames of {source.path} could not be sent")
+            raise MotionwordsError(f"{stats.n_lost} frames of {source.path} could not be sent")
         # Wait until the daemon has taken the last frame, then end the stream: its end events
         # are published before the reset's reply, so they are on their way when it returns.
-        last_seq = source.n_frames - 1
-        deadline = time.monotonic() + timeout_s
-        while True:
-            drain(0)
-            listed = request(control, "list_streams", timeout_ms=2000).result or []
-            if any(s["stream"] == stream and s["last_seq"] == last_seq for s in listed):
-                break
-            if time.monotonic() > deadline:
-                raise MotionwordsError(f"tag: the daemon did not take all {source.n_frames} frames of "
-                                       f"{source.path} within {timeout_s} s (see its status drops)")
-            time.sleep(0.02)
+        _wait_taken(control, stream, source, collector, timeout_s)
         request(control, "reset_stream", {"stream": stream}, timeout_ms=2000)
-        end_deadline = time.monotonic() + timeout_s
-        while time.monotonic() < end_deadline:
-            drain(100)
-            open_ids = {e.event_id for e in events if e.kind == "start"} - {e.event_id for e in events if e.kind == "end"}
-            if not open_ids:
-                break
+        collector.wait_ended(timeout_s)
     finally:
-        sub.close(linger=0)
+        collector.close()
         ctx.term()
-    return timeline_from_events(_recording_name(source), events, window_s=window_s,
-                                duration_s=source.start_s + source.duration_s), n_ranks
+    return timeline_from_events(_recording_name(source), collector.events, window_s=window_s,
+                                duration_s=source.start_s + source.duration_s), collector.n_ranks
 
 
-def _wait_for_status(sub, timeout_s: float) -> None:
-    from motionwords.protocol import wire
+class _StreamEvents:
+    """A SUB on the daemon's results (one endpoint or a comma list) for one stream's events and rankings."""
 
+    def __init__(self, context, results: str, stream: str) -> None:
+        import zmq
+
+        from motionwords.protocol import wire
+
+        self.stream = stream
+        self.events: list[Event] = []
+        self.n_ranks = 0
+        self.sub = context.socket(zmq.SUB)
+        self.sub.setsockopt(zmq.LINGER, 0)
+        try:
+            for endpoint in results.split(","):  # several daemons' results (or one proxy)
+                self.sub.connect(endpoint.strip())
+            for topic in (b"event/" + stream.encode(), b"rank/" + stream.encode(), wire.STATUS_TOPIC):
+                self.sub.setsockopt(zmq.SUBSCRIBE, topic)
+        except BaseException:
+            self.sub.close(linger=0)
+            raise
+        self.results = results
+
+    def wait_for_status(self, timeout_s: float) -> None:
+        """Return once a status message arrives (the subscription is live); raise after ``timeout_s``."""
+        from motionwords.protocol import wire
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.sub.poll(200) and self.sub.recv_multipart()[0] == wire.STATUS_TOPIC:
+                return
+        raise MotionwordsError(f"no status message from the daemon's results socket {self.results} "
+                               f"within {timeout_s} s (is it running, is --results right?)")
+
+    def drain(self, wait_ms: int) -> None:
+        """Take every queued message, waiting up to ``wait_ms`` for the first."""
+        from motionwords.protocol import wire
+
+        while self.sub.poll(wait_ms):
+            msg = wire.decode(self.sub.recv_multipart())
+            if isinstance(msg, Event) and msg.stream == self.stream:
+                self.events.append(msg)
+            elif isinstance(msg, Rank) and msg.stream == self.stream:
+                self.n_ranks += 1
+            wait_ms = 0
+
+    def wait_ended(self, timeout_s: float) -> None:
+        """Drain until every start has its end, or ``timeout_s`` passes."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.drain(100)
+            ended = {e.event_id for e in self.events if e.kind == "end"}
+            if not {e.event_id for e in self.events if e.kind == "start"} - ended:
+                return
+
+    def close(self) -> None:
+        self.sub.close(linger=0)
+
+
+def _wait_taken(control: str, stream: str, source: Source, collector: _StreamEvents, timeout_s: float) -> None:
+    """Poll ``list_streams`` (draining the results meanwhile) until the daemon holds the last frame."""
+    from motionwords.clients.control import request
+
+    last_seq = source.n_frames - 1
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if sub.poll(200) and sub.recv_multipart()[0] == wire.STATUS_TOPIC:
+    while True:
+        collector.drain(0)
+        listed = request(control, "list_streams", timeout_ms=2000).result or []
+        if any(s["stream"] == stream and s["last_seq"] == last_seq for s in listed):
             return
-    raise MotionwordsError("tag: no status message from the daemon's results socket "
-                           f"within {timeout_s} s (is it running, is --results right?)")
+        if time.monotonic() > deadline:
+            raise MotionwordsError(f"the daemon did not take all {source.n_frames} frames of "
+                                   f"{source.path} within {timeout_s} s (see its status drops)")
+        time.sleep(0.02)
 
 
 def _recording_name(source: Source) -> str:
     return source.path or source.stream
-
-
-def format_tags(tags: Sequence[Tag], fmt: str) -> str:
-    """The timeline as CSV (header + one row per tag) or JSON (a list of objects)."""
-    if fmt == "json":
-        return json.dumps([asdict(t) for t in tags], indent=1) + "\n"
-    out = io.StringIO()
-    writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(["recording", "start_s", "end_s", "label", "clip", "peak_score"])
-    for t in tags:
-        writer.writerow([t.recording, f"{t.start_s:.3f}", f"{t.end_s:.3f}", t.label or "", t.clip,
-                         f"{t.peak_score:.4f}"])
-    return out.getvalue()
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -221,62 +217,60 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--index", metavar="INDEX", help="index directory (in-process mode, required there)")
     parser.add_argument("--format", choices=("csv", "json"), help="default from the output's extension, else csv")
     parser.add_argument("--daemon", action="store_true", help="go through a running daemon instead of in process")
-    parser.add_argument("--frames", default="tcp://127.0.0.1:5770", help="daemon frames endpoint (--daemon)")
-    parser.add_argument("--results", default="tcp://127.0.0.1:5771",
-                        help="daemon results endpoint (--daemon); a comma list subscribes to several daemons")
-    parser.add_argument("--control", default="tcp://127.0.0.1:5772", help="daemon control endpoint (--daemon)")
-    parser.add_argument("--speed", type=float, default=4.0,
-                        help="replay speed through the daemon (--daemon; bounded by its streams.max_frame_rate_hz)")
+    parser.add_argument("--frames", type=command.zmq_endpoints, default="tcp://127.0.0.1:5770", metavar="ENDPOINT",
+                        help="daemon frames endpoint (--daemon; default tcp://127.0.0.1:5770)")
+    parser.add_argument("--results", type=command.zmq_endpoints, default="tcp://127.0.0.1:5771", metavar="ENDPOINT",
+                        help="daemon results endpoint (--daemon; default tcp://127.0.0.1:5771); a comma list "
+                        "subscribes to several daemons")
+    parser.add_argument("--control", type=command.zmq_endpoints, default="tcp://127.0.0.1:5772", metavar="ENDPOINT",
+                        help="daemon control endpoint (--daemon; default tcp://127.0.0.1:5772)")
+    parser.add_argument("--speed", type=command.number_in(lo=0.0, lo_open=True), default=4.0, metavar="F",
+                        help="replay speed through the daemon (--daemon; default 4, bounded by its "
+                        "streams.max_frame_rate_hz)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--html", metavar="REPORT.html",
                         help="also write the timeline as one self-contained HTML page (clients/tag_report.py)")
     from motionwords.daemon.cluster import add_scheduler_argument
 
     add_scheduler_argument(parser)  # in-process mode: one task per recording
-    parser.add_argument("--config", metavar="FILE", help="TOML configuration (in-process mode: window, match)")
-    parser.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[],
-                        help="override one setting (in-process mode)")
+    from motionwords.daemon.cli import add_config_arguments
+
+    add_config_arguments(parser, config_help="TOML configuration (in-process mode: window, match)",
+                         set_help="override one setting (in-process mode), e.g. --set match.enter=0.5")
 
 
-def main(args: argparse.Namespace) -> int:
-    from motionwords.daemon.progress import Progress
+def main(argv: list[str] | None = None) -> int:
+    """``motionwords tag`` on its own; exit 0 (every recording tagged), 1 (one could not be, or the
+    index or daemon failed) or 2 (usage)."""
+    return command.run_main("motionwords tag", add_arguments, run, argv, __doc__)
 
+
+def run(args: argparse.Namespace) -> int:
+    """Tag every recording and write the timeline; 1 when a recording had to be skipped."""
     fmt = args.format or ("json" if str(args.output).endswith(".json") else "csv")
-    if not args.daemon and not args.index:
-        raise MotionwordsError("tag: in-process mode needs --index INDEX (or use --daemon)")
-    config = None
+    config = _check_run(args)
     failures: list[str] = []  # one line per recording that could not be tagged, naming it
-    if not args.daemon:
-        from motionwords.daemon.config import load_config, parse_overrides
-        from motionwords.daemon.streams import Engine
-
-        config = load_config(args.config, parse_overrides(args.overrides))
-        Engine.load(args.index)  # refuse a bad index here, before any worker starts
     t0 = time.perf_counter()
-    if not args.daemon:
+    if args.daemon:
+        tags, total_s, n_recordings = _tag_via_daemon_all(args, failures)
+    else:
         # One task per recording (tag_in_process), wherever the runner puts it: this process,
         # the process pool or Dask workers (motionwords.daemon.cluster); same tags everywhere.
         from motionwords.daemon.cluster import tag_recordings
 
-        tags, total_s, n_recordings = tag_recordings(args.recordings, args.index, config, scheduler=args.scheduler,
+        tags, total_s, n_recordings = tag_recordings(args.recordings, args.index, config,
+                                                     scheduler=args.scheduler,
                                                      progress=None if args.quiet else sys.stderr, failures=failures)
-    else:
-        sources = _load_each(args.recordings, failures)
-        n_recordings = len(sources)
-        tags = []
-        total_s = sum(s.duration_s for s in sources)
-        with Progress(len(sources), "recordings", None if args.quiet else sys.stderr) as bar:
-            for source in sources:
-                found, _ = tag_via_daemon(source, frames=args.frames, results=args.results,
-                                          control=args.control, speed=args.speed)
-                tags.extend(found)
-                bar.advance(note=Path(source.path or source.stream).name)
     elapsed = time.perf_counter() - t0
     text = format_tags(tags, fmt)
     if args.output == "-":
         sys.stdout.write(text)
     else:
-        write_text_atomic(args.output, text)
+        try:
+            write_text_atomic(args.output, text)
+        except OSError as exc:  # the disk refused: name the timeline, not its temporary file
+            raise MotionwordsError(f"cannot write the timeline {args.output}: {exc.strerror or exc}; "
+                                   "an existing file there is unchanged") from exc
     if getattr(args, "html", None):
         from motionwords.clients import tag_report
 
@@ -290,6 +284,40 @@ def main(args: argparse.Namespace) -> int:
           + ("" if args.output == "-" else f" -> {args.output}"), file=sys.stderr)
     # Exit 1 when any named recording could not be tagged; the others' tags are written anyway.
     return 1 if failures else 0
+
+
+def _check_run(args: argparse.Namespace) -> Config | None:
+    """What can be refused before any recording is read: the mode's flags, the output folders, the
+    configuration and the index. Returns the configuration (in-process mode) or None (``--daemon``)."""
+    if not args.daemon and not args.index:
+        raise UsageError("in-process mode needs --index INDEX (or use --daemon)")
+    for out, flag in ((args.output, "-o"), (getattr(args, "html", None), "--html")):
+        folder = Path(out).parent if out and out != "-" else None
+        if folder is not None and not folder.is_dir():  # found now, not after the tagging
+            raise MotionwordsError(f"cannot write {flag} {out}: the folder {folder} does not exist")
+    if args.daemon:
+        return None
+    from motionwords.daemon.cli import load_cli_config, require_index_dir
+    from motionwords.daemon.loaded_index import Engine
+
+    config = load_cli_config(args)
+    Engine.load(require_index_dir(args.index))  # refuse a bad index here, before any worker starts
+    return config
+
+
+def _tag_via_daemon_all(args: argparse.Namespace, failures: list[str]) -> tuple[list[Tag], float, int]:
+    """``--daemon``: every recording that loads through the daemon; the tags, seconds of motion, recordings."""
+    from motionwords.daemon.progress import Progress
+
+    sources = _load_each(args.recordings, failures)
+    tags: list[Tag] = []
+    with Progress(len(sources), "recordings", None if args.quiet else sys.stderr) as bar:
+        for source in sources:
+            found, _ = tag_via_daemon(source, frames=args.frames, results=args.results,
+                                      control=args.control, speed=args.speed)
+            tags.extend(found)
+            bar.advance(note=Path(source.path or source.stream).name)
+    return tags, sum(s.duration_s for s in sources), len(sources)
 
 
 def _load_each(recordings: Sequence[str], failures: list[str]) -> list[Source]:
@@ -307,23 +335,3 @@ def _load_each(recordings: Sequence[str], failures: list[str]) -> list[Source]:
             message = " ".join(str(exc).split())
             failures.append(message if message.startswith(str(path)) else f"{path}: {message}")
     return sources
-
-
-def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to ``path`` atomically: a temporary file beside it, fsync, ``os.replace``.
-
-    On any failure (disk full, read-only folder) the temporary file is removed, an existing
-    file at ``path`` is left as it was, and the ``OSError`` propagates.
-    """
-    target = os.fspath(path)
-    tmp = f"{target}.tmp{os.getpid()}"
-    try:
-        with open(tmp, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise

@@ -33,6 +33,7 @@ from urllib.parse import urlsplit
 import zmq
 import zmq.asyncio
 
+from motionwords.clients import command
 from motionwords.clients.control import DEFAULT_CONTROL_ENDPOINT
 from motionwords.clients.curve import CurveClient
 from motionwords.clients.curve import add_arguments as add_curve_arguments
@@ -41,12 +42,12 @@ from motionwords.clients.monitor import DEFAULT_RESULTS_ENDPOINT
 from motionwords.clients.view_bridge import FEED_VERSION, STALE_STATUS_S, ViewBridge, dumps
 from motionwords.clients.view_library import Library, load_library
 from motionwords.protocol import wire
-from motionwords.protocol.endpoints import is_loopback_endpoint
-from motionwords.protocol.errors import MotionwordsError, ProtocolError
+from motionwords.protocol.endpoints import is_loopback_endpoint, parse_host_port
+from motionwords.protocol.errors import MotionwordsError, ProtocolError, UsageError
 from motionwords.protocol.limits import DEFAULT_LIMITS
 from motionwords.protocol.messages import ControlReply, ControlRequest, Status
 
-__all__ = ["DEFAULT_LISTEN", "ViewServer", "add_arguments", "main", "require_websockets"]
+__all__ = ["DEFAULT_LISTEN", "ViewServer", "add_arguments", "run", "main", "require_websockets"]
 
 log = logging.getLogger(__name__)
 
@@ -60,13 +61,6 @@ PING_TIMEOUT_MS = 1000
 #: Messages taken off the SUB socket per loop turn before the loop yields to the senders.
 MAX_DRAIN = 2000
 SKELETON_TOPIC = b"skeleton/"
-
-
-def _host_port(text: str) -> tuple[str, int]:
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise MotionwordsError(f"--listen must be HOST:PORT, got {text!r}")
-    return host.strip("[]"), int(port)
 
 
 class ViewServer:
@@ -91,7 +85,7 @@ class ViewServer:
     def __init__(self, results: str = DEFAULT_RESULTS_ENDPOINT, control: str = DEFAULT_CONTROL_ENDPOINT,
                  listen: str = DEFAULT_LISTEN, index: str | Path | None = None, *, max_pending: int = 5000,
                  stale_status_s: float = STALE_STATUS_S, curve: CurveClient | None = None) -> None:
-        self.host, self.port = _host_port(listen)
+        self.host, self.port = parse_host_port(listen, key="--listen", error=UsageError)
         self.results = results
         self.control = control
         self.index = str(index) if index else None
@@ -374,16 +368,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="index whose clip poses the page draws (default: the daemon's, when readable here)")
     parser.add_argument("--listen", default=DEFAULT_LISTEN, metavar="HOST:PORT",
                         help=f"where the page is served (default {DEFAULT_LISTEN})")
-    parser.add_argument("--results", default=DEFAULT_RESULTS_ENDPOINT, metavar="ENDPOINT",
+    parser.add_argument("--results", type=command.zmq_endpoints, default=DEFAULT_RESULTS_ENDPOINT, metavar="ENDPOINT",
                         help=f"daemon results endpoint (default {DEFAULT_RESULTS_ENDPOINT})")
-    parser.add_argument("--control", default=DEFAULT_CONTROL_ENDPOINT, metavar="ENDPOINT",
+    parser.add_argument("--control", type=command.zmq_endpoints, default=DEFAULT_CONTROL_ENDPOINT, metavar="ENDPOINT",
                         help=f"daemon control endpoint, pinged (default {DEFAULT_CONTROL_ENDPOINT})")
     parser.add_argument("--open", action="store_true", help="open the page in the default browser")
     add_curve_arguments(parser)
 
 
-def main(args: argparse.Namespace) -> int:
-    """Run ``motionwords view`` until SIGINT/SIGTERM; 2 when the page cannot be served."""
+def main(argv: list[str] | None = None) -> int:
+    """``motionwords view`` on its own; exit 0 (stopped), 1 (the page cannot be served) or 2 (usage)."""
+    return command.run_main("motionwords view", add_arguments, run, argv, __doc__)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Serve the page until SIGINT/SIGTERM (0); raise when it cannot be served."""
     require_websockets()
     server = ViewServer(args.results, args.control, args.listen, args.index, curve=curve_from_args(args))
     if not is_loopback_endpoint(server.host):

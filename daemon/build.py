@@ -1,19 +1,17 @@
-"""Library build: BVH files -> canonical joints -> features -> vocabulary -> index directory.
+"""Library build: BVH files -> clips -> vocabularies and index -> index directory.
 
-This module composes the engine for offline work: it finds files, reads labels, parses and
-maps every clip (in worker processes, one batch of files each, with a parse cache keyed by the
-file's sha256 so that a rebuild with other vocabulary settings never parses again), computes
-relational features at the analysis rate, fits the vocabulary and the index, and saves them.
-A bad file is reported and skipped (``strict`` makes it fatal). The numeric work itself lives
-in ``motionwords.daemon.engine``; nothing here opens a socket.
+This module composes the engine for offline work: it finds files, reads labels, runs the
+per-file task (``parse_files.featurise_batch``: parse through the parse cache, map the rig,
+compute relational features at the analysis rate) on a runner (``cluster.py``: this process,
+a process pool or Dask), turns the results into :class:`ClipData` (labels, unique ids,
+checks), fits the vocabularies and the index (:func:`fit_library`) and saves them. A bad file
+is reported and skipped (``strict`` makes it fatal). The numeric work itself lives in
+``motionwords.daemon.engine``; nothing here opens a socket.
 """
 
 from __future__ import annotations
 
 import csv
-import hashlib
-import json
-import math
 import os
 import sys
 import time
@@ -24,50 +22,25 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from motionwords.daemon import parse_cache
+from motionwords.daemon import cluster
 from motionwords.daemon.config import BuildConfig, config_to_dict
 from motionwords.daemon.engine.documents import make_documents
-from motionwords.daemon.engine.features import (
-    FEATURE_NAMES,
-    N_FEATURES,
-    N_POSE_FEATURES,
-    column_weights,
-    relational_features,
-    resample,
-)
+from motionwords.daemon.engine.features import FEATURE_NAMES, N_FEATURES, N_POSE_FEATURES, column_weights
 from motionwords.daemon.engine.index import MotionIndex
 from motionwords.daemon.engine.index_checks import MAX_CLIP_NAME_LEN
+from motionwords.daemon.engine.order import OrderReranker, RerankParams
+from motionwords.daemon.engine.order_store import ORDER_FILE, save_order
 from motionwords.daemon.engine.poses import PoseSet
 from motionwords.daemon.engine.store import save_index
 from motionwords.daemon.engine.vocabularies import Block, VocabularySet, fit_vocabulary_set
+from motionwords.daemon.parse_files import default_cache_dir, featurise_batch, naming_file
 from motionwords.daemon.progress import Progress
-from motionwords.protocol import rigs
-from motionwords.protocol.bvh import MAX_BVH_BYTES, find_bvh_files, scan_bvh_paths
-from motionwords.protocol.errors import BvhError, MotionwordsError
+from motionwords.protocol.bvh import find_bvh_files, scan_bvh_paths
+from motionwords.protocol.errors import MotionwordsError
 from motionwords.protocol.fields import NOT_PRINTABLE, is_printable
-from motionwords.protocol.kinematics import forward_kinematics
-from motionwords.protocol.safe_files import read_regular
 
-__all__ = [
-    "ClipData",
-    "BuildFailure",
-    "BuildSummary",
-    "find_bvh_files",
-    "read_labels",
-    "load_clips",
-    "clip_features",
-    "vocabulary_blocks",
-    "fit_engine",
-    "word_counts",
-    "build_index",
-    "default_cache_dir",
-]
-
-#: Bump when the reader, FK or rig mapping change what a cached clip holds.
-CACHE_VERSION = 1
-#: Most analysis-rate frames one clip may resample to (about 27 hours at 30 Hz): bounds the
-#: memory of a clip whatever its header and ``build.rate_hz`` say.
-MAX_ANALYSIS_FRAMES = 3_000_000
+__all__ = ["ClipData", "BuildFailure", "BuildSummary", "find_bvh_files", "read_labels", "load_clips",
+           "featurise_files", "vocabulary_blocks", "fit_library", "word_counts", "build_index"]
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -149,6 +122,8 @@ class BuildSummary:
     n_cached: int = 0
     failures: list[BuildFailure] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
+    #: Seconds the workers spent, summed over files: ``parse`` (read + parse or cache read), ``features``.
+    worker_seconds: dict[str, float] = field(default_factory=dict)
 
     def report(self) -> str:
         stages = ", ".join(f"{k} {v:.2f}s" for k, v in self.seconds.items())
@@ -191,122 +166,7 @@ def read_labels(path: str | os.PathLike[str]) -> dict[str, dict[str, str]]:
     return out
 
 
-def default_cache_dir() -> Path:
-    """``$MOTIONWORDS_CACHE``, else ``$XDG_CACHE_HOME/motionwords``, else ``~/.cache/motionwords``."""
-    env = os.environ.get("MOTIONWORDS_CACHE")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "motionwords"
-
-
-# --------------------------------------------------------------------------- parse (workers)
-
-def _cache_key(sha: str, config: BuildConfig) -> str:
-    settings = json.dumps({"v": CACHE_VERSION, "map": config.joint_map, "up": config.up}, sort_keys=True)
-    return f"{sha[:32]}-{hashlib.sha256(settings.encode()).hexdigest()[:12]}"
-
-
-def _parse_one(path: str, config: BuildConfig, cache_dir: str | None) -> dict[str, Any]:
-    """Parse, map and cache one file; returns metadata and the arrays.
-
-    The file must be a regular file (a FIFO or a device is refused, never waited on) of at
-    most ``MAX_BVH_BYTES``. A cache entry is used only if it reads back intact
-    (:func:`parse_cache.read_entry`); a cache that cannot be written is skipped.
-    """
-    data = read_regular(path, MAX_BVH_BYTES)
-    sha = hashlib.sha256(data).hexdigest()
-    cache_file = Path(cache_dir) / f"{_cache_key(sha, config)}.npz" if cache_dir else None
-    if cache_file is not None:
-        cached = parse_cache.read_entry(cache_file)
-        if cached is not None:
-            return {"file": path, "sha256": sha, "cache": str(cache_file), "arrays": cached, "cached": True}
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError:
-        text = data.decode("latin-1")
-    from motionwords.protocol.bvh import parse_bvh
-
-    motion = parse_bvh(text, path=path)
-    positions = forward_kinematics(motion)
-    mapping = rigs.map_joints(motion.skeleton.names, overrides=config.joint_map or None, path=path)
-    canonical = positions[:, mapping.indices]
-    up = rigs.detect_up_axis(canonical) if config.up == "auto" else config.up
-    canonical = rigs.to_y_up(canonical, up).astype(np.float32)
-    arrays = {
-        "positions": canonical,
-        "frame_time_s": np.float64(motion.frame_time_s),
-        "rig": np.str_(mapping.scheme),
-        "up": np.str_(up),
-        "n_source_frames": np.int64(motion.n_frames),
-    }
-    if cache_file is not None:
-        parse_cache.write_entry(cache_file, arrays)
-    return {"file": path, "sha256": sha, "arrays": arrays, "cached": False}
-
-
-def parse_batch(paths: list[str], config: BuildConfig, cache_dir: str | None) -> list[dict[str, Any]]:
-    """Parse each path through the cache (a task's unit of work: see daemon/cluster.py)."""
-    out = []
-    for path in paths:
-        try:
-            out.append(_parse_one(path, config, cache_dir))
-        except OSError as exc:
-            out.append({"file": path, "error": naming_file(path, f"cannot read the file: {exc.strerror or exc}")})
-        except (MotionwordsError, ValueError) as exc:
-            out.append({"file": path, "error": naming_file(path, str(exc))})
-    return out
-
-
-def naming_file(path: str, message: str) -> str:
-    """``message`` as a one-line error that names ``path`` (prefixed unless it already starts with it)."""
-    message = " ".join(str(message).split())
-    return message if message.startswith(str(path)) else f"{path}: {message}"
-
-
-def read_cached(result: dict[str, Any]) -> dict[str, Any]:
-    """The arrays of a :func:`_parse_one` result (they travel with it; the cache was read there)."""
-    if "arrays" in result:
-        return result["arrays"]
-    cached = parse_cache.read_entry(result["cache"])
-    if cached is None:
-        raise BvhError(f"parse cache entry {result['cache']} is missing or damaged; build again",
-                       path=result["file"])
-    return cached
-
-
-# --------------------------------------------------------------------------- features
-
-def clip_features(positions: np.ndarray, frame_time_s: float, rate_hz: float) -> np.ndarray:
-    """Relational features of canonical positions sampled every ``frame_time_s``, at ``rate_hz``.
-
-    Parameters
-    ----------
-    positions : float (n_frames, 15, 3)
-        Canonical joints, Y-up, any unit.
-    frame_time_s : float
-        Seconds between source frames.
-    rate_hz : float
-        Analysis rate.
-
-    Returns
-    -------
-    float32 (n_out, n_features)
-
-    Raises
-    ------
-    ValueError
-        The clip would resample to more than ``MAX_ANALYSIS_FRAMES`` frames (checked
-        before any work), or the resampler's own checks.
-    """
-    n_out = math.floor(max(positions.shape[0] - 1, 0) * float(frame_time_s) * float(rate_hz)) + 1
-    if not math.isfinite(frame_time_s) or n_out > MAX_ANALYSIS_FRAMES:
-        raise ValueError(f"{positions.shape[0]} frames every {frame_time_s!r} s would resample to "
-                         f"{n_out} frames at {rate_hz} Hz; at most {MAX_ANALYSIS_FRAMES} are allowed")
-    times = np.arange(positions.shape[0], dtype=np.float64) * frame_time_s
-    grid, _ = resample(positions, times, rate_hz)
-    return relational_features(grid, rate_hz)
-
+# --------------------------------------------------------------------------- clips
 
 def load_clips(
     paths: Iterable[str | os.PathLike[str]],
@@ -325,59 +185,64 @@ def load_clips(
     """
     files = [str(p) for p in paths]
     cache_dir = str(Path(config.cache_dir) if config.cache_dir else default_cache_dir() / "clips") if use_cache else None
-    results: dict[str, dict[str, Any]] = {}
-    bar = Progress(len(files), "files parsed", progress)
-    # Where the per-file task runs (this process, the process pool or Dask) is the runner's
-    # choice (motionwords.daemon.cluster); the task and the result are the same everywhere.
-    from motionwords.daemon import cluster
-
-    with cluster.open_runner(scheduler, n_jobs=config.n_jobs, n_tasks=len(files),
-                             serial=cache_dir is None) as runner:
-        for batch_results in runner.map(cluster.featurise_batch, cluster.batches_of(files, runner.n_workers),
-                                        config, cache_dir):
-            for r in batch_results:
-                results[r["file"]] = r
-            bar.advance(len(batch_results))
-    bar.close()
-
+    results = featurise_files(files, config, cache_dir, progress=progress, scheduler=scheduler)
     clips: list[ClipData] = []
     failures: list[BuildFailure] = []
     used_ids: set[str] = set()
-    labels = labels or {}
-
-    def fail(path: str, message: str) -> None:
-        failure = BuildFailure(path, naming_file(path, message))
-        if config.strict:
-            raise MotionwordsError(failure.error)
-        failures.append(failure)
-
     for path in files:
         r = results[path]
-        if "error" in r:
-            fail(path, r["error"])
-            continue
-        if summary is not None and r.get("cached"):
-            summary.n_cached += 1
-        arrays = r["arrays"]
-        features = r["features"]  # computed by the task (cluster.featurise_batch), where it ran
-        if features.shape[0] < 2:
-            fail(path, f"too short: {features.shape[0]} frame(s) at {config.rate_hz} Hz")
-            continue
-        row = dict(labels.get(Path(path).name, {}))
+        if summary is not None and "error" not in r:
+            summary.n_cached += bool(r.get("cached"))
+            for stage, s in r.get("seconds", {}).items():
+                summary.worker_seconds[stage] = summary.worker_seconds.get(stage, 0.0) + s
+        row = dict((labels or {}).get(Path(path).name, {}))
         label = row.pop("label", None) or None
-        if label is not None and (len(label) > MAX_CLIP_NAME_LEN or not is_printable(label)):
-            fail(path, f"label {label!r:.60} must be printable and at most {MAX_CLIP_NAME_LEN} characters "
-                       "(the wire's names)")
+        problem = r.get("error") or _unusable(r["features"], label, config.rate_hz)
+        if problem:
+            failure = BuildFailure(path, naming_file(path, problem))
+            if config.strict:
+                raise MotionwordsError(failure.error)
+            failures.append(failure)
             continue
         clip_id = _clip_id(Path(path).stem, used_ids)
         used_ids.add(clip_id)
+        arrays = r["arrays"]
         clips.append(ClipData(
             id=clip_id, file=path, sha256=r["sha256"], label=label, meta=row,
             rig=str(arrays["rig"]), up=str(arrays["up"]),
             source_rate_hz=1.0 / float(arrays["frame_time_s"]),
-            n_source_frames=int(arrays["n_source_frames"]), features=features, poses=r.get("poses"),
+            n_source_frames=int(arrays["n_source_frames"]), features=r["features"], poses=r.get("poses"),
         ))
     return clips, failures
+
+
+def featurise_files(files: list[str], config: BuildConfig, cache_dir: str | None, *,
+                    progress: TextIO | None = sys.stderr, scheduler: str | None = None) -> dict[str, dict[str, Any]]:
+    """Run ``parse_files.featurise_batch`` over ``files`` on a runner; its results keyed by file.
+
+    Where the task runs (this process, the process pool or Dask) is the runner's choice
+    (``cluster.open_runner``); the task and its result are the same everywhere.
+    """
+    results: dict[str, dict[str, Any]] = {}
+    with Progress(len(files), "files parsed", progress) as bar, \
+            cluster.open_runner(scheduler, n_jobs=config.n_jobs, n_tasks=len(files),
+                                serial=cache_dir is None) as runner:
+        for batch_results in runner.map(featurise_batch, cluster.batches_of(files, runner.n_workers),
+                                        config, cache_dir):
+            for r in batch_results:
+                results[r["file"]] = r
+            bar.advance(len(batch_results))
+    return results
+
+
+def _unusable(features: np.ndarray, label: str | None, rate_hz: float) -> str:
+    """Why a parsed clip cannot join the library ("" if it can): too short, or a label the wire refuses."""
+    if features.shape[0] < 2:
+        return f"too short: {features.shape[0]} frame(s) at {rate_hz} Hz"
+    if label is not None and (len(label) > MAX_CLIP_NAME_LEN or not is_printable(label)):
+        return (f"label {label!r:.60} must be printable and at most {MAX_CLIP_NAME_LEN} characters "
+                "(the wire's names)")
+    return ""
 
 
 def _clip_id(stem: str, used: set[str]) -> str:
@@ -418,24 +283,25 @@ def vocabulary_blocks(config: BuildConfig) -> tuple[list[Block], list[int], list
     return blocks, n_words, weights
 
 
-def fit_engine(clips: list[ClipData], config: BuildConfig) -> tuple[VocabularySet, MotionIndex, list[np.ndarray]]:
+def fit_library(clips: list[ClipData], config: BuildConfig) -> tuple[VocabularySet, MotionIndex, list[np.ndarray]]:
     """Fit the vocabularies on all clips' frames and the index on their words.
 
-    The vocabularies are :func:`vocabulary_blocks`'s; with one plain vocabulary and
-    ``config.soft_words == 1`` each frame counts one word, otherwise the documents count
-    every block's soft words (``VocabularySet.transform_soft``, ``soft_words`` per block).
+    The vocabularies are :func:`vocabulary_blocks`'s; how a frame counts (one hard word, or
+    every block's ``soft_words`` nearest words, weighted) is
+    ``VocabularySet.uses_weighted_words``'s rule.
 
     Returns
     -------
     vocabulary, index, clip_words
-        ``clip_words[i]`` is int32 (n_frames_i,), clip i's hard words of the full vocabulary.
+        ``clip_words[i]`` is int32 (n_frames_i,), clip i's nearest words of the full
+        vocabulary as the index counted them (with weighted words: their first column).
     """
     if not clips:
         raise MotionwordsError("no usable clips to build an index from")
     blocks, n_words, weights = vocabulary_blocks(config)
     if sum(c.features.shape[0] for c in clips) > config.minibatch_above_frames:
         # Archive scale: MiniBatchKMeans fed clip by clip, no stacked copy of every frame.
-        from motionwords.daemon.cluster import fit_vocabulary_streaming
+        from motionwords.daemon.engine.vocabulary_fit import fit_vocabulary_streaming
 
         vocabulary = fit_vocabulary_streaming(lambda: (c.features for c in clips), blocks, n_words,
                                               column_weights=weights, scaling=config.scaling, seed=config.seed)
@@ -443,16 +309,19 @@ def fit_engine(clips: list[ClipData], config: BuildConfig) -> tuple[VocabularySe
         all_features = np.concatenate([c.features for c in clips])
         vocabulary = fit_vocabulary_set(all_features, blocks, n_words, column_weights=weights,
                                         scaling=config.scaling, seed=config.seed,
-                                        max_fit_frames=config.max_fit_frames)
-    clip_words = [vocabulary.vocabularies[0].transform(c.features) for c in clips]
-    documents = make_documents([len(w) for w in clip_words], config.rate_hz,
+                                        max_fit_frames=config.max_fit_frames, n_init=config.kmeans_n_init)
+        del all_features
+    documents = make_documents([c.features.shape[0] for c in clips], config.rate_hz,
                                config.segment_window_s, config.segment_hop_s)
     index = MotionIndex(stop_share=config.stop_share, tf=config.doc_tf)
-    if config.soft_words > 1 or not vocabulary.is_plain:
+    if vocabulary.uses_weighted_words(config.soft_words):
         soft = [vocabulary.transform_soft(c.features, config.soft_words, config.soft_width) for c in clips]
         index.fit([w for w, _ in soft], vocabulary.n_words, documents, config.rate_hz,
                   clip_weights=[q for _, q in soft])
+        # Column 0 is the full vocabulary's nearest word: no second pass over the frames.
+        clip_words = [np.ascontiguousarray(w[:, 0]) for w, _ in soft]
     else:
+        clip_words = [vocabulary.vocabularies[0].transform(c.features) for c in clips]
         index.fit(clip_words, config.n_words, documents, config.rate_hz)
     return vocabulary, index, clip_words
 
@@ -462,7 +331,7 @@ def word_counts(vocabulary: VocabularySet, features: np.ndarray, config: BuildCo
 
     Score it with ``index.score_counts`` (then ``index.hits_from_scores``), as every query does.
     """
-    if config.soft_words > 1 or not vocabulary.is_plain:
+    if vocabulary.uses_weighted_words(config.soft_words):
         words, weights = vocabulary.transform_soft(features, config.soft_words, config.soft_width)
         return np.bincount(words.ravel(), weights=weights.ravel(), minlength=vocabulary.n_words)
     return np.bincount(vocabulary.transform(features).ravel(), minlength=vocabulary.n_words).astype(np.float64)
@@ -477,8 +346,12 @@ def build_index(
     progress: TextIO | None = sys.stderr,
     use_cache: bool = True,
     scheduler: str | None = None,
+    rerank: RerankParams | None = None,
 ) -> BuildSummary:
     """Build an index directory from BVH files and folders; returns what it did.
+
+    ``rerank`` with ``method = "order"`` also writes the order re-ranker's ``order.npz``
+    beside the index (``engine/order.py``); otherwise a stale one is removed.
 
     ``scheduler``: where the per-file work runs (a Dask address, ``local``, ``pool``,
     ``serial``; default ``$MOTIONWORDS_SCHEDULER`` or automatic, see ``cluster.open_runner``).
@@ -499,7 +372,7 @@ def build_index(
         raise MotionwordsError(f"no usable clips to build an index from: {len(summary.failures)} skipped, "
                                f"the first {summary.failures[0].error}")
     t1 = time.perf_counter()
-    vocabulary, index, _ = fit_engine(clips, config)
+    vocabulary, index, _ = fit_library(clips, config)
     t2 = time.perf_counter()
     poses = None
     clip_poses = [c.poses for c in clips if c.poses is not None]
@@ -507,6 +380,10 @@ def build_index(
         poses = PoseSet.from_clips(clip_poses, config.pose_rate_hz)
     save_index(out_dir, vocabulary, index, feature_names=list(FEATURE_NAMES),
                clips=[c.describe(config.rate_hz) for c in clips], config=config_to_dict(config), poses=poses)
+    if rerank is not None and rerank.method == "order":
+        save_order(out_dir, OrderReranker(rerank, config.rate_hz).fit([c.features for c in clips]))
+    else:
+        (Path(out_dir) / ORDER_FILE).unlink(missing_ok=True)
     t3 = time.perf_counter()
     summary.n_clips = len(clips)
     summary.n_frames = int(sum(c.n_frames for c in clips))

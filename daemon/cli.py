@@ -1,27 +1,36 @@
 """The ``motionwords`` command: one entry point, one subcommand per job.
 
 ``build`` and ``query`` (offline engine), ``serve`` (the daemon) live here; ``eval``, ``replay``,
-``monitor``, ``tag`` and ``demo`` are mounted from ``motionwords.clients``, each of which exposes
-``add_arguments(parser)`` and ``main(args) -> int``. Errors the user can fix (bad file, bad config,
-no daemon) print one clear line and exit 2; a write the disk refuses (full, read-only) prints one
-line and exits 1; nothing here prints a traceback for them.
+``monitor``, ``tag``, ``demo``, ``ctl``, ``proxy``, ``view`` and ``keys`` are mounted from their
+modules, each of which exposes ``add_arguments(parser)``, ``run(args) -> int`` and
+``main(argv) -> int``. Exit codes and the one-line errors are ``motionwords.clients.command``'s,
+the same for every subcommand: 0 done, 1 the job failed, 2 a usage or configuration error.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import json
-import logging
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from motionwords.protocol.errors import MotionwordsError
+from motionwords.clients.command import (
+    EXIT_STATUS_HELP,
+    command_description,
+    configure_logging,
+    parse_or_code,
+    positive_int,
+    run_job,
+    set_log_level,
+)
+from motionwords.protocol.errors import IndexFormatError, MotionwordsError, UsageError
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "add_config_arguments", "load_cli_config", "require_index_dir"]
 
-#: subcommand -> (module, one-line help); modules expose add_arguments(parser) and main(args).
+#: subcommand -> (module, one-line help); modules expose add_arguments(parser) and run(args).
 CLIENT_COMMANDS = {
     "eval": ("motionwords.clients.evaluate", "leave-one-out retrieval evaluation (VSM, optional DTW baseline)"),
     "replay": ("motionwords.clients.replay", "stream BVH files to a daemon as live sources"),
@@ -41,11 +50,28 @@ def _version() -> str:
     return tool_version()
 
 
-def add_config_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--config FILE`` and repeated ``--set section.key=value`` overrides."""
-    parser.add_argument("--config", metavar="FILE", help="TOML configuration (see config/default.toml)")
+AddParser = Callable[..., argparse.ArgumentParser]  # what ``add_subparsers()`` returns has this method
+
+
+def add_config_arguments(parser: argparse.ArgumentParser, *, config_help: str | None = None,
+                         set_help: str | None = None) -> None:
+    """``--config FILE`` and repeated ``--set section.key=value`` overrides (``args.config``, ``args.overrides``)."""
+    parser.add_argument("--config", metavar="FILE", help=config_help or "TOML configuration (see config/default.toml)")
     parser.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[],
-                        help="override one setting, e.g. --set window.window_s=1.5 (repeatable)")
+                        help=set_help or "override one setting, e.g. --set window.window_s=1.5 (repeatable)")
+
+
+def require_index_dir(index: str) -> str:
+    """``index`` if it is a folder; the one-line error of a mistyped index path otherwise (exit 1).
+
+    What is inside is ``Engine.load``'s to check; this only turns the commonest mistake into a
+    message that says what to do rather than which file inside could not be read.
+    """
+    if not Path(index).is_dir():
+        what = "is not a folder" if Path(index).exists() else "does not exist"
+        raise IndexFormatError(f"no index there: the path {what} (build one with `motionwords build "
+                               f"LIBRARY -o {index}`)", path=index)
+    return index
 
 
 def load_cli_config(args: argparse.Namespace):
@@ -57,8 +83,8 @@ def load_cli_config(args: argparse.Namespace):
 
 # --------------------------------------------------------------------------- build
 
-def _add_build(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("build", help="build an index directory from BVH files or folders",
+def _add_build(add_parser: AddParser) -> None:
+    p = add_parser("build", help="build an index directory from BVH files or folders",
                        description="Parse BVH files (in parallel, cached), compute relational features, "
                        "fit the motion-word vocabulary and the TF-IDF index, and save it.")
     p.add_argument("library", nargs="+", metavar="LIBRARY_DIR_OR_FILES")
@@ -69,7 +95,7 @@ def _add_build(sub: argparse._SubParsersAction) -> None:
     from motionwords.daemon.cluster import add_scheduler_argument
 
     add_scheduler_argument(p)
-    add_config_arguments(p)
+    add_config_arguments(p, set_help="override one setting, e.g. --set build.n_words=128 (repeatable)")
     p.set_defaults(func=_cmd_build)
 
 
@@ -82,7 +108,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
         labels = str(Path(args.library[0]) / "labels.csv")
     summary = build_index(args.library, args.output, config.build, labels_csv=labels,
                           progress=None if args.quiet else sys.stderr, use_cache=not args.no_cache,
-                          scheduler=args.scheduler)
+                          scheduler=args.scheduler, rerank=config.rerank)
     print(summary.report(), file=sys.stderr)
     print(f"index written to {args.output}", file=sys.stderr)
     return 0
@@ -90,12 +116,12 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- query
 
-def _add_query(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("query", help="rank library clips against query BVH files",
+def _add_query(add_parser: AddParser) -> None:
+    p = add_parser("query", help="rank library clips against query BVH files",
                        description="Print one JSON line per query file: its ranked library matches.")
-    p.add_argument("index", metavar="INDEX")
-    p.add_argument("files", nargs="+", metavar="FILE")
-    p.add_argument("--top", type=int, default=10, metavar="K", help="results per query (default 10)")
+    p.add_argument("index", metavar="INDEX", help="index directory (from `motionwords build`)")
+    p.add_argument("files", nargs="+", metavar="FILE", help="query BVH files")
+    p.add_argument("--top", type=positive_int, default=10, metavar="K", help="results per query (default 10)")
     p.add_argument("--exclude-self", action="store_true",
                    help="leave out library clips with the query file's content (leave-one-out)")
     p.set_defaults(func=_cmd_query)
@@ -105,11 +131,9 @@ def _cmd_query(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from motionwords.daemon.build import load_clips, word_counts
-    from motionwords.daemon.streams import Engine
+    from motionwords.daemon.loaded_index import Engine
 
-    if args.top < 1:
-        raise MotionwordsError(f"--top must be >= 1, got {args.top}")
-    engine = Engine.load(args.index)
+    engine = Engine.load(require_index_dir(args.index))
     build = _build_config_from_manifest(engine.build_config)
     clips, failures = load_clips(args.files, replace(build, strict=False), progress=None)
     for failure in failures:
@@ -120,7 +144,12 @@ def _cmd_query(args: argparse.Namespace) -> int:
     for clip in clips:
         exclude = by_sha.get(clip.sha256) if args.exclude_self else None
         counts = word_counts(engine.vocabulary, clip.features, build)
-        hits = engine.index.hits_from_scores(engine.index.score_counts(counts), args.top, exclude)
+        order = engine.order  # the index's order re-ranker (order.npz), if the build wrote one
+        n_hits = args.top if order is None else max(args.top, order.n_candidates)
+        hits = engine.index.hits_from_scores(engine.index.score_counts(counts), n_hits, exclude)
+        if order is not None:
+            perm = order.order(clip.features, [h.clip for h in hits], [h.score for h in hits])
+            hits = [hits[i] for i in perm.tolist()][: args.top]
         results = [{
             "clip": engine.clip_names[h.clip], "label": engine.clip_labels[h.clip],
             "score": round(float(h.score), 6), "start_s": round(float(h.start_s), 3),
@@ -142,8 +171,8 @@ def _build_config_from_manifest(section: dict):
 
 # --------------------------------------------------------------------------- serve
 
-def _add_serve(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("serve", help="run the live recognition daemon",
+def _add_serve(add_parser: AddParser) -> None:
+    p = add_parser("serve", help="run the live recognition daemon",
                        description="Hold an index, take skeleton frames over ZeroMQ and OSC, publish "
                        "rankings and match events. Stops cleanly on SIGTERM/SIGINT; SIGHUP reloads the index.")
     p.add_argument("--index", metavar="INDEX", help="index directory (required unless --print-config)")
@@ -160,49 +189,40 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         sys.stdout.write(config_to_toml(config))
         return 0
     if not args.index:
-        raise MotionwordsError("serve needs --index INDEX (build one with `motionwords build`)")
+        raise UsageError("serve needs --index INDEX (build one with `motionwords build`)")
     from motionwords.daemon.service import run_forever
 
-    return run_forever(config, args.index)
+    set_log_level(args.verbose, config.service.log_level)
+    return run_forever(config, require_index_dir(args.index))
 
 
 # --------------------------------------------------------------------------- main
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="motionwords", description="Live motion recognition with motion words.")
+    parser = argparse.ArgumentParser(prog="motionwords", description="Live motion recognition with motion words.",
+                                     epilog=EXIT_STATUS_HELP)
     parser.add_argument("--version", action="version", version=f"motionwords {_version()}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    _add_build(sub)
-    _add_query(sub)
-    _add_serve(sub)
+    add_parser = functools.partial(sub.add_parser, epilog=EXIT_STATUS_HELP)  # the rule on every `-h`
+    _add_build(add_parser)
+    _add_query(add_parser)
+    _add_serve(add_parser)
     for name, (module_name, help_text) in CLIENT_COMMANDS.items():
         module = importlib.import_module(module_name)
-        p = sub.add_parser(name, help=help_text, description=(module.__doc__ or help_text).strip().split("\n\n")[0])
+        p = add_parser(name, help=help_text, description=command_description(name, module.__doc__ or help_text))
         module.add_arguments(p)
-        p.set_defaults(func=module.main)
+        p.set_defaults(func=module.run)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    try:
-        return int(args.func(args) or 0)
-    except MotionwordsError as exc:
-        print(f"motionwords {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except FileNotFoundError as exc:
-        print(f"motionwords {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:  # the disk refused a write (full, read-only): a runtime failure
-        where = f" ({exc.filename})" if exc.filename else ""
-        print(f"motionwords {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        return 130
+    """Run one ``motionwords`` subcommand; the exit code (see ``motionwords.clients.command``)."""
+    args = parse_or_code(build_parser(), None if argv is None else list(argv))
+    if isinstance(args, int):
+        return args
+    configure_logging(args.verbose)
+    return run_job(f"motionwords {args.command}", args.func, args)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,8 @@
 """Task runners for the offline per-file work: this process, a local process pool, or Dask.
 
-One code path for the work itself: :func:`featurise_batch` (parse + features of library clips,
-for ``build``, ``eval`` and ``query``) and :func:`tag_batch` (tag recordings, for ``tag``) are
-plain functions of their inputs; a :class:`Runner` only decides *where* they run. Three kinds:
+One code path for the work itself: ``parse_files.featurise_batch`` (parse + features of library
+clips, for ``build``, ``eval`` and ``query``) and :func:`tag_batch` (tag recordings, for ``tag``)
+are plain functions of their inputs; a :class:`Runner` only decides *where* they run. Three kinds:
 
 - ``serial``: in this process (``build.n_jobs = 1``, tests);
 - ``pool``: a ``concurrent.futures.ProcessPoolExecutor`` of this machine's cores;
@@ -14,10 +14,8 @@ reads them itself (so every worker must see the same paths: see ``docs/scaling.m
 own parse cache and sends back features (float32 arrays) or tag rows. Dask reschedules the
 tasks of a worker that dies (up to ``distributed.scheduler.allowed-failures`` times, then
 ``KilledWorker``); ``retries=`` re-runs a task that raised. Results are keyed by file, never by
-completion order, so every runner gives the same index. For archive-scale libraries the
-vocabulary is fitted by :func:`fit_vocabulary_streaming` (``MiniBatchKMeans`` fed one chunk
-of frames at a time) beyond ``build.minibatch_above_frames``. Nothing here opens a
-motionwords socket; Dask's own comms are its business.
+completion order, so every runner gives the same index. Nothing here opens a motionwords
+socket; Dask's own comms are its business.
 """
 
 from __future__ import annotations
@@ -26,7 +24,7 @@ import importlib.util
 import logging
 import multiprocessing
 import os
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -34,13 +32,11 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from motionwords.protocol.errors import ConfigError, MotionwordsError
 
 __all__ = [
     "SCHEDULER_ENV", "LOCAL_CLUSTER_MIN_TASKS", "TASK_RETRIES", "has_distributed", "Runner",
-    "open_runner", "featurise_batch", "tag_batch", "tag_recordings", "fit_vocabulary_streaming", "add_scheduler_argument",
+    "open_runner", "batches_of", "tag_batch", "tag_recordings", "add_scheduler_argument",
 ]
 
 log = logging.getLogger(__name__)
@@ -225,6 +221,11 @@ def open_runner(scheduler: str | None = None, *, n_jobs: int = 0, n_tasks: int =
         context = multiprocessing.get_context("forkserver" if "forkserver" in multiprocessing.get_all_start_methods()
                                               else "spawn")
         return Runner("pool", n, _pool=ProcessPoolExecutor(max_workers=n, mp_context=context))
+    return _dask_runner(scheduler, cores)
+
+
+def _dask_runner(scheduler: str, cores: int) -> Runner:
+    """A Dask runner: a LocalCluster of ``cores`` workers (``local``) or the scheduler at an address."""
     if scheduler not in SCHEDULER_KEYWORDS and ":" not in scheduler:
         raise ConfigError(f"must be a Dask scheduler address (tcp://host:8786) or one of "
                           f"{', '.join(SCHEDULER_KEYWORDS)}; got {scheduler!r}", key="--scheduler")
@@ -272,52 +273,13 @@ def batches_of(items: Sequence[Any], n_workers: int) -> list[list[Any]]:
 
 # --------------------------------------------------------------------------- task functions
 
-def featurise_batch(paths: list[str], config: Any, cache_dir: str | None) -> list[dict[str, Any]]:
-    """Parse (through the parse cache), map and featurise files: the build's per-file task.
-
-    Runs wherever the runner puts it. ``cache_dir`` is the client's; with the default
-    ``build.cache_dir = ""`` each worker uses its own default cache folder instead.
-
-    Returns
-    -------
-    list of dict
-        Per file: ``file``, ``sha256``, ``cached``, ``arrays`` (``frame_time_s``, ``rig``,
-        ``up``, ``n_source_frames``) and ``features`` float32 (n_frames, 41) at
-        ``config.rate_hz``; or ``file`` and ``error`` (a message) for a file that failed.
-    """
-    from motionwords.daemon import build
-    from motionwords.daemon.engine.poses import clip_poses
-
-    if cache_dir is not None and not config.cache_dir:
-        cache_dir = str(build.default_cache_dir() / "clips")
-    out = []
-    for r in build.parse_batch(paths, config, cache_dir):
-        if "error" in r:
-            out.append(r)
-            continue
-        try:
-            arrays = build.read_cached(r)
-            features = build.clip_features(arrays["positions"], float(arrays["frame_time_s"]), config.rate_hz)
-            # The view's drawing poses (engine/poses.py, build.pose_rate_hz; 0 = none), made
-            # here so the full-rate positions never leave the worker.
-            poses = (clip_poses(arrays["positions"], float(arrays["frame_time_s"]), config.pose_rate_hz)
-                     if config.pose_rate_hz else None)
-        except (MotionwordsError, ValueError) as exc:
-            out.append({"file": r["file"], "error": str(exc)})
-            continue
-        meta = {k: v for k, v in arrays.items() if k != "positions"}
-        out.append({"file": r["file"], "sha256": r["sha256"], "cached": r.get("cached", False),
-                    "arrays": meta, "features": features, "poses": poses})
-    return out
-
-
 #: Per worker process: loaded engines by (index path, manifest mtime), so a worker that tags
 #: many recordings loads the index once.
 _ENGINES: dict[tuple[str, int], Any] = {}
 
 
 def _engine(index_path: str) -> Any:
-    from motionwords.daemon.streams import Engine
+    from motionwords.daemon.loaded_index import Engine
 
     key = (str(index_path), Path(index_path, "manifest.json").stat().st_mtime_ns)
     if key not in _ENGINES:
@@ -362,76 +324,6 @@ def tag_batch(items: list[tuple[str, str]], index_path: str, config: Any) -> lis
             continue
         out.append({"path": path, "tags": tags, "n_ranks": n_ranks, "duration_s": source.duration_s})
     return out
-
-
-# --------------------------------------------------------------------------- archive scale
-
-def fit_vocabulary_streaming(
-    chunks: Callable[[], Iterable[np.ndarray]],
-    blocks: Sequence[Any],
-    n_words: Sequence[int],
-    *,
-    column_weights: Sequence[Any],
-    scaling: str = "zscore",
-    seed: int = 0,
-    batch_frames: int = 8192,
-) -> Any:
-    """Fit a :class:`VocabularySet` with ``MiniBatchKMeans`` over frames streamed in chunks.
-
-    Two passes over ``chunks()`` (a callable returning a fresh iterable of float arrays
-    (n_frames_i, n_features), e.g. the clips' features as they come back from the workers):
-    the first sums each column (float64) for the z-score statistics, the second feeds every
-    block's ``MiniBatchKMeans.partial_fit`` in batches of ``batch_frames`` scaled frames. The
-    memory held is one chunk and the centroids, whatever the number of frames; the result is
-    an approximation of the k-means that :func:`fit_vocabulary_set` fits on a sample, and
-    depends on the chunk order (keep it fixed: it is the file order here).
-    """
-    from sklearn.cluster import MiniBatchKMeans
-
-    from motionwords.daemon.engine.vocabularies import VocabularySet
-    from motionwords.daemon.engine.vocabulary import MIN_STD, Vocabulary
-
-    n = 0
-    total = sq = None
-    for x in chunks():
-        x = np.asarray(x, dtype=np.float64)
-        total = x.sum(axis=0) if total is None else total + x.sum(axis=0)
-        sq = (x * x).sum(axis=0) if sq is None else sq + (x * x).sum(axis=0)
-        n += x.shape[0]
-    if total is None or sq is None or n == 0:
-        raise MotionwordsError("no frames to fit a vocabulary on")
-    mean = total / n
-    std = np.sqrt(np.maximum(sq / n - mean * mean, 0.0))
-    states = []
-    for block, k, w in zip(blocks, n_words, column_weights):
-        cols = list(block.columns)
-        weights = np.ones(len(cols)) if w is None else np.asarray(w, dtype=np.float64)
-        if scaling == "zscore":
-            shift, scale = mean[cols], np.maximum(std[cols], MIN_STD) / weights
-        else:
-            shift, scale = np.zeros(len(cols)), 1.0 / weights
-        states.append((cols, shift.astype(np.float32), scale.astype(np.float32),
-                       MiniBatchKMeans(n_clusters=k, random_state=seed, batch_size=batch_frames, n_init=3)))
-    pending: list[np.ndarray] = []
-    n_pending = 0
-
-    def feed(x: np.ndarray) -> None:
-        for cols, shift, scale, km in states:
-            km.partial_fit((x[:, cols] - shift.astype(np.float64)) / scale.astype(np.float64))
-
-    for x in chunks():
-        pending.append(np.asarray(x, dtype=np.float64))
-        n_pending += pending[-1].shape[0]
-        # partial_fit's first call seeds the centroids, so it must see at least k frames.
-        if n_pending >= max(batch_frames, max(n_words)):
-            feed(np.concatenate(pending))
-            pending, n_pending = [], 0
-    if pending:
-        feed(np.concatenate(pending))
-    vocabularies = [Vocabulary.from_arrays(shift, scale, km.cluster_centers_, scaling=scaling, seed=seed,
-                                           weights=None if w is None else np.asarray(w))
-                    for (_, shift, scale, km), w in zip(states, column_weights)]
-    return VocabularySet(vocabularies, blocks, int(mean.shape[0]))
 
 
 def tag_recordings(recordings: Sequence[str], index_path: str, config: Any, *, scheduler: str | None = None,

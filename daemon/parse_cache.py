@@ -2,13 +2,17 @@
 
 ``motionwords build`` (and ``query``, ``eval``) keep each file's parsed and rig-mapped
 positions under a key made of the file's SHA-256 and the settings that change them (see
-``build._cache_key``), so a rebuild with other vocabulary settings never parses again.
+``parse_files._cache_key``), so a rebuild with other vocabulary settings never parses again.
 This module only stores and fetches entries:
 
-* :func:`write_entry` writes to a temporary file in the cache folder, ``fsync``\\ s it and
-  moves it into place with ``os.replace``. Any ``OSError`` (disk full, read-only folder)
-  removes the temporary file and is logged as a WARNING: a cache that cannot be written
-  never fails a build, the clip is simply used uncached.
+* :func:`write_entry` writes to a temporary file in the cache folder and moves it into place
+  with ``os.replace``, so no reader ever sees a half-written entry. It does not ``fsync``:
+  an entry that a crash leaves torn is caught by :func:`read_entry` and parsed again,
+  while an ``fsync`` per file cost about 5 ms on this project's disk (15 s of worker time
+  for the 2,784 files of a 16-copy bandai1, ``tests/bench/bench_build_scaling.py``).
+  Any ``OSError`` (disk full, read-only folder) removes the temporary file and is logged
+  as a WARNING: a cache that cannot be written never fails a build, the clip is simply
+  used uncached.
 * :func:`read_entry` trusts nothing: the entry must be a regular file of bounded size
   whose archive is intact (the zip directory at its end catches truncation, each member's
   CRC-32 catches torn or flipped bytes) and whose arrays have exactly the keys, dtypes and
@@ -63,8 +67,6 @@ def write_entry(path: str | os.PathLike[str], arrays: dict[str, Any]) -> bool:
         fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
         os.replace(tmp, target)
         return True
     except OSError as exc:

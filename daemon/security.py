@@ -31,7 +31,7 @@ import zmq
 import zmq.auth
 
 from motionwords.daemon.config import Config, SecurityConfig, is_loopback_endpoint
-from motionwords.protocol.errors import ConfigError, MotionwordsError, ProtocolError
+from motionwords.protocol.errors import ConfigError, MotionwordsError, ProtocolError, UsageError
 
 __all__ = [
     "MUTATING_COMMANDS",
@@ -127,7 +127,7 @@ def write_key_pair(directory: str | Path, name: str) -> tuple[Path, Path]:
         A bad name, or one of the files exists already.
     """
     if not name or name.startswith(".") or any(c in name for c in "/\\\0") or not name.isprintable():
-        raise MotionwordsError(f"a key name must be a plain file name, got {name!r}")
+        raise UsageError(f"a key name must be a plain file name, got {name!r}")
     folder = Path(directory)
     folder.mkdir(mode=0o700, parents=True, exist_ok=True)
     public_path, secret_path = folder / f"{name}{PUBLIC_SUFFIX}", folder / f"{name}{SECRET_SUFFIX}"
@@ -362,8 +362,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(p)
 
 
-def main(args: argparse.Namespace) -> int:
-    """Run ``motionwords keys``; 0 when done, 2 (via MotionwordsError) on a bad name or an existing key."""
+def main(argv: list[str] | None = None) -> int:
+    """``motionwords keys`` on its own; exit 0, 1 (a key exists already) or 2 (usage: a bad name)."""
+    from motionwords.daemon.cli import main as cli_main
+
+    return cli_main(["keys", *(sys.argv[1:] if argv is None else argv)])
+
+
+def run(args: argparse.Namespace) -> int:
+    """Make or list the keys; 0 when done (errors raise: see ``motionwords.clients.command``)."""
     from motionwords.daemon.cli import load_cli_config
 
     cfg = load_cli_config(args).security

@@ -4,15 +4,12 @@
 stream up (opening it on its first valid frame, under the admission rules of SPEC 7.4:
 candidates first, established after a few frames, within ``limits.max_streams``), resolves
 its joints (declared skeletons), applies the per-stream rules (rate limit, sequence and
-time order, restarts, rate and rig changes, idle eviction) and counts what it noticed,
-then hands the frame to the stream's pipeline; :meth:`StreamTable.handle_many` does a
-group of frames with their feature rows computed as one batch, with the very bits one
-frame at a time gives. One stream's own path (rig map, features, words, window, ranks,
-events) and the loaded engine live in ``streams.py``
-(:class:`~motionwords.daemon.streams.StreamPipeline`,
-:class:`~motionwords.daemon.streams.Engine`). Nothing here opens a socket: the service
-loop feeds it and publishes what it returns, and the offline tagger feeds the very same
-table frame by frame.
+time order, restarts, rate and rig changes, idle eviction) in one record per stream
+(:class:`StreamState`) and counts what it noticed, then hands the frame to the stream's
+pipeline. :meth:`StreamTable.handle_many` does a group of frames with their feature rows
+computed as one batch, with the very bits one frame at a time gives. Nothing here opens a
+socket: the service loop feeds it and publishes what it returns, and the offline tagger
+feeds the very same table frame by frame.
 """
 
 from __future__ import annotations
@@ -22,15 +19,20 @@ import logging
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass
+from operator import attrgetter
+
+import numpy as np
+from numpy.typing import NDArray
 
 from motionwords.daemon.config import Config
-from motionwords.daemon.engine.stream_features import _finish_many
-from motionwords.daemon.streams import Engine, LiveParams, Outputs, StreamPipeline
+from motionwords.daemon.loaded_index import Engine
+from motionwords.daemon.live_rules import StreamState, burst_tokens
+from motionwords.daemon.streams import LiveParams, Outputs, Step, StreamPipeline, Words, feature_rows, step_words
 from motionwords.protocol import rigs
 from motionwords.protocol.errors import InvalidFrame, LimitExceeded, ProtocolError, RigError
 from motionwords.protocol.messages import Event, Frame
 
-__all__ = ["StreamTable", "DROP_REASONS", "COUNTS", "MAX_TIME_S", "MAX_SEQ_GAP"]
+__all__ = ["StreamTable", "StreamState", "DROP_REASONS", "COUNTS", "MAX_TIME_S"]
 
 log = logging.getLogger(__name__)
 
@@ -43,45 +45,37 @@ COUNTS = ("frames_lost", "seq_jumps", "stream_restarts", "clock_steps", "time_ju
 #: Largest |t| taken, seconds (2^32, 136 years): beyond it float64 cannot resolve the
 #: 30 Hz analysis grid (at 1e20, t + 1/30 == t), and walking it once hung the daemon.
 MAX_TIME_S = 2.0**32
-#: A stream whose clock goes back by more than this (while its seq rises or falls) restarts.
-CLOCK_STEP_S = 0.5
-#: Consecutive frames refused as time_not_increasing (seq rising) after which the stream
-#: restarts at the next such frame: a clock stepped back by less than CLOCK_STEP_S.
-MAX_TIME_REFUSALS = 8
-#: Consecutive frames refused as out_of_order, their seq and t rising among themselves,
-#: after which the stream restarts at the next such frame (a renumbered sender).
-MAX_ORDER_REFUSALS = 8
 #: A candidate stream (not yet established) silent for longer than this may make room
 #: for a new id (see StreamTable._admit), seconds.
 CANDIDATE_GRACE_S = 0.5
 #: Candidate streams kept beside the established ones, per ``limits.max_streams``.
 CANDIDATES_PER_STREAM = 2
-#: A seq jump larger than this is a sender's renumbering, counted in seq_jumps, not lost frames.
-MAX_SEQ_GAP = 2**20
-
-# StreamTable.handle_many's queued pipeline work: [kind, frame number, pipeline, ...].
-_FLUSH, _RESET, _PUSH = "flush", "reset", "push"
 
 
-@dataclass
-class _StreamSlot:
+# StreamTable.handle_many's queued work, frame number ``n`` first: a match to end at ``t_s``,
+# a window and matcher to reset, a step to complete (its rows and words set by the batch).
+@dataclass(slots=True)
+class _Flush:
+    n: int
     pipeline: StreamPipeline
-    last_seen_s: float
-    n_frames: int = 0
-    dt_ema_s: float | None = None
-    n_rate_outliers: int = 0
-    tokens: float = 0.0
-    #: Highest seq of a refused frame since the last accepted one moved past it: frames
-    #: that arrived (refused) are not lost, and are never counted as a gap twice.
-    last_refused_seq: int = -1
-    #: Set once ``streams.establish_frames`` of its frames were accepted (SPEC 7.4);
-    #: only established streams count against ``limits.max_streams``.
-    established: bool = False
-    n_time_refusals: int = 0
-    #: Consecutive frames refused as out_of_order whose seq and t rose among themselves,
-    #: and the last of them (seq, t): a sender that restarted without going back to 0.
-    n_order_refusals: int = 0
-    last_order_refusal: tuple[int, float] | None = None
+    t_s: float
+
+
+@dataclass(slots=True)
+class _Reset:
+    n: int
+    pipeline: StreamPipeline
+
+
+@dataclass(slots=True)
+class _Complete:
+    n: int
+    step: Step
+    rows: NDArray[np.float32] | None = None  # once the batch made them
+    words: Words | None = None  # once the batch assigned them
+
+
+_Work = _Flush | _Reset | _Complete
 
 
 class StreamTable:
@@ -96,7 +90,7 @@ class StreamTable:
         self.engine = engine
         self.config = config
         self.params = LiveParams.from_config(config)
-        self.streams: dict[str, _StreamSlot] = {}
+        self.streams: dict[str, StreamState] = {}
         self.skeletons: dict[str, tuple[str, ...]] = {}
         self.counts: Counter[str] = Counter(dict.fromkeys(COUNTS, 0))
         # One source of event ids for every stream, for the life of the table (reloads and
@@ -119,12 +113,11 @@ class StreamTable:
     def handle_many(self, frames: Iterable[tuple[Frame, float]]) -> tuple[Outputs, list[Exception]]:
         """:meth:`handle` of several ``(frame, received_s)`` in arrival order, as one batch.
 
-        Same state, outputs (in the same order) and refusals as calling :meth:`handle` on
-        each in turn, but the feature rows of all the frames come from one numpy batch
-        (``stream_features._finish_many``), whose fixed cost would otherwise be paid per frame.
-        Two passes: every frame's checks, rig map and resampling in arrival order, queueing
-        its pipeline work (match flushes, resets, the frame itself); then the rows of every
-        queued frame at once, and the queue in order (words, windows, ranks, events).
+        Same state, outputs (in the same order) and refusals as :meth:`handle` on each in
+        turn. Two passes: every frame's checks, rig map and resampling in arrival order,
+        queueing its work (match flushes, resets, steps); then the feature rows and the
+        words of every step, each in one batch (:meth:`_batch`: their fixed numpy cost is
+        paid once a group), and the queue in order (windows, ranks, events).
 
         Returns
         -------
@@ -133,68 +126,85 @@ class StreamTable:
             What :meth:`handle` would have raised for each frame it refused (ProtocolError)
             or failed on (anything else, a bug), one per such frame; they produce no output.
         """
-        ops: list[list] = []
+        work: list[_Work] = []
         errors: list[Exception] = []
         failed: set[int] = set()
         for n, (frame, received_s) in enumerate(frames):
             try:
-                self._route(n, frame, received_s, ops)
+                self._route(n, frame, received_s, work)
             except Exception as exc:  # noqa: BLE001 - handed back per frame, as handle() raises it
                 errors.append(exc)
                 failed.add(n)
-        pushes = [op for op in ops if op[0] is _PUSH]
-        try:
-            rows: list | None = _finish_many([(op[2].featurizer, *op[5]) for op in pushes]) if pushes else []
-        except Exception:  # noqa: BLE001 - a bug in the batch: redo it per frame below, so it hits one
-            rows = None
-        if rows is not None:
-            for op, features in zip(pushes, rows):
-                op[5] = features
+        self._batch([w for w in work if isinstance(w, _Complete)])
         out = Outputs()
-        skip = current = -1
-        marks = (0, 0)
-        for op in ops:
-            kind, n, p = op[0], op[1], op[2]
-            if n == skip:
-                continue
-            if n != current:
-                current, marks = n, (len(out.ranks), len(out.events))
+        for n, items in itertools.groupby(work, key=attrgetter("n")):
             try:
-                if kind is _FLUSH:
-                    events = p.flush(op[3])
-                    # A frame refused after its stream's match was ended (an unmappable rig
-                    # change): the match stays ended, its events go with the frame.
-                    if n not in failed:
-                        out.events.extend(events)
-                elif kind is _RESET:
-                    p._reset_scoring()
-                else:
-                    features = op[5] if rows is not None else p.featurizer._finish(*op[5])
-                    p._complete(op[3], op[4], features, out)
+                done = self._run(items, keep_flushed=n not in failed)
             except Exception as exc:  # noqa: BLE001 - as handle() would raise it: the frame's output goes
-                del out.ranks[marks[0]:], out.events[marks[1]:]
                 if n not in failed:  # one error per frame
                     errors.append(exc)
-                skip = n
+                continue
+            if done is not None:
+                out.extend(done)
         return out, errors
+
+    @staticmethod
+    def _batch(completes: list[_Complete]) -> None:
+        """The feature rows, then the words, of every queued step, each as one batch.
+
+        A bug in a batch leaves the steps without them: each makes its own in :meth:`_run`.
+        """
+        if not completes:
+            return
+        steps = [w.step for w in completes]
+        try:
+            rows = feature_rows(steps)
+        except Exception:  # noqa: BLE001 - redone per step in _run
+            return
+        for w, r in zip(completes, rows):
+            w.rows = r
+        try:
+            words = step_words(steps, rows)
+        except Exception:  # noqa: BLE001 - redone per step in _run
+            return
+        for w, assigned in zip(completes, words):
+            w.words = assigned
+
+    @staticmethod
+    def _run(items: Iterable[_Work], keep_flushed: bool) -> Outputs | None:
+        """One frame's queued work, in order; its outputs (None when it has none)."""
+        out = None
+        for w in items:
+            if isinstance(w, _Flush):
+                events = w.pipeline.flush(w.t_s)
+                # A frame refused after its stream's match was ended (an unmappable rig
+                # change): the match stays ended, its events go with the frame.
+                if keep_flushed and events:
+                    out = out or Outputs()
+                    out.events.extend(events)
+            elif isinstance(w, _Reset):
+                w.pipeline.reset_scoring()
+            else:
+                step = w.step
+                done = (step.pipeline.complete(step, step.rows()) if w.rows is None
+                        else step.pipeline.complete(step, w.rows, w.words))
+                if done is not None:
+                    out = out or Outputs()
+                    out.extend(done)
+        return out
 
     def ranks_due(self, frame: Frame) -> bool:
         """Whether handling ``frame`` now would most likely publish a ranking.
 
-        A hint for grouping frames (the service hands a group to :meth:`handle_many` at
-        once when its last frame will rank, so that ranking waits for no later frame); it
-        reads the stream's state as it is, frames still waiting in a group aside, and
-        changes nothing. Results never depend on how frames are grouped.
+        A hint for grouping (the service hands a group over once its last frame will rank,
+        so a ranking waits for no later frame): reads the stream's state as it is, frames
+        waiting in a group aside; changes nothing. Results never depend on the grouping.
         """
         slot = self.streams.get(frame.stream)
-        if slot is None or not abs(frame.t) <= MAX_TIME_S:
-            return False
-        p = slot.pipeline
-        n_rows = p.featurizer._n_rows_at(frame.t)
-        return n_rows > 0 and p.scorer._due_after(n_rows)
+        return slot is not None and abs(frame.t) <= MAX_TIME_S and slot.pipeline.ranks_due(frame.t)
 
-    def _route(self, n: int, frame: Frame, received_s: float, ops: list[list]) -> None:
-        """First pass of :meth:`handle_many` for frame number ``n``: checks and state, queueing into ``ops``."""
+    def _route(self, n: int, frame: Frame, received_s: float, work: list[_Work]) -> None:
+        """First pass of :meth:`handle_many` for frame number ``n``: checks and state, queueing into ``work``."""
         slot = self.streams.get(frame.stream)
         try:
             if not abs(frame.t) <= MAX_TIME_S:
@@ -206,19 +216,19 @@ class StreamTable:
                 slot = self._admit(frame, joints, received_s)
             elif joints != slot.pipeline.joints:
                 self.counts["rig_changes"] += 1
-                ops.append([_FLUSH, n, slot.pipeline, frame.t])
+                work.append(_Flush(n, slot.pipeline, frame.t))
                 slot = self._open(frame, joints, received_s, established=slot.established)
             slot.pipeline.check_pose(frame)
-            self._check(n, slot, frame, received_s, ops)
+            self._check(n, slot, frame, received_s, work)
         except ProtocolError:
             if slot is not None:
-                slot.last_refused_seq = max(slot.last_refused_seq, frame.seq)
+                slot.refused(frame.seq)
             raise
         if not slot.established:
             self._establish(slot, frame)
-        step = slot.pipeline._advance(frame)
+        step = slot.pipeline.advance(frame, received_s)
         if step is not None:
-            ops.append([_PUSH, n, slot.pipeline, frame, received_s, step])
+            work.append(_Complete(n, step))
 
     def _joints_of(self, frame: Frame) -> tuple[str, ...]:
         if frame.joints is not None:
@@ -230,12 +240,14 @@ class StreamTable:
                                    "which was never declared (control command declare_skeleton)",
                                    reason="unknown_skeleton")
             joints = declared
-        if len(joints) != frame.positions.shape[0]:
-            raise InvalidFrame(f"frame for stream '{frame.stream}' has {frame.positions.shape[0]} positions "
-                               f"for {len(joints)} joints", reason="bad_shape")
+            # A frame carrying its joints had this checked when decoded (Frame); a declared
+            # skeleton's names are known only here.
+            if len(joints) != frame.positions.shape[0]:
+                raise InvalidFrame(f"frame for stream '{frame.stream}' has {frame.positions.shape[0]} positions "
+                                   f"for {len(joints)} joints", reason="bad_shape")
         return joints
 
-    def _admit(self, frame: Frame, joints: tuple[str, ...], now_s: float) -> _StreamSlot:
+    def _admit(self, frame: Frame, joints: tuple[str, ...], now_s: float) -> StreamState:
         """Open a new stream under the admission policy (see :meth:`_establish`).
 
         At most ``limits.max_streams`` established streams, and beside them at most twice
@@ -255,7 +267,8 @@ class StreamTable:
         weakest = None
         if len(self.streams) - n_established >= CANDIDATES_PER_STREAM * limit:
             evictable = [(slot.n_frames, slot.last_seen_s, s) for s, slot in self.streams.items()
-                         if not slot.established and (slot.n_frames <= 1 or now_s - slot.last_seen_s > CANDIDATE_GRACE_S)]
+                         if not slot.established
+                         and (slot.n_frames <= 1 or now_s - slot.last_seen_s > CANDIDATE_GRACE_S)]
             if not evictable:
                 raise LimitExceeded(
                     f"stream '{frame.stream}' finds {CANDIDATES_PER_STREAM * limit} new streams not yet "
@@ -267,7 +280,7 @@ class StreamTable:
             self.counts["candidates_evicted"] += 1
         return slot
 
-    def _establish(self, slot: _StreamSlot, frame: Frame) -> None:
+    def _establish(self, slot: StreamState, frame: Frame) -> None:
         """Count an accepted frame of a candidate; the last one needed establishes it (or is refused)."""
         if slot.n_frames < self.config.streams.establish_frames:
             return
@@ -278,7 +291,7 @@ class StreamTable:
                                 f"is {limit} (limits.max_streams)", reason="too_many_streams")
         slot.established = True
 
-    def _open(self, frame: Frame, joints: tuple[str, ...], now_s: float, established: bool = False) -> _StreamSlot:
+    def _open(self, frame: Frame, joints: tuple[str, ...], now_s: float, established: bool = False) -> StreamState:
         try:
             mapping = self._mappings.get(joints)
             if mapping is None:
@@ -292,118 +305,30 @@ class StreamTable:
                                       self.config.build.joint_map, event_ids=self._event_ids, mapping=mapping)
         except RigError as exc:
             raise InvalidFrame(str(exc), reason="rig_unmapped") from exc
-        slot = _StreamSlot(pipeline=pipeline, last_seen_s=now_s, tokens=self._burst(), established=established)
+        slot = StreamState(pipeline=pipeline, last_seen_s=now_s, tokens=burst_tokens(self.config.streams),
+                           established=established)
         self.streams[frame.stream] = slot
         self.counts["streams_opened"] += 1
         log.info("stream '%s' opened: %d joints, rig %s", frame.stream, len(joints), pipeline.mapping.scheme)
         return slot
 
-    def _burst(self) -> float:
-        return max(10.0, self.config.streams.max_frame_rate_hz * 0.5)
-
-    def _check(self, n: int, slot: _StreamSlot, frame: Frame, received_s: float, ops: list[list]) -> None:
-        """The per-stream rules (rate limit, sequence, time, rate changes) for frame ``n``."""
-        p = slot.pipeline
-        # Token bucket per stream: a flooding sender loses its own excess frames only.
-        rate = self.config.streams.max_frame_rate_hz
-        slot.tokens = min(self._burst(), slot.tokens + (received_s - slot.last_seen_s) * rate)
-        slot.last_seen_s = received_s
-        if slot.tokens < 1.0:
-            raise LimitExceeded(f"stream '{frame.stream}' sends faster than {rate:g} frames/s "
-                                "(streams.max_frame_rate_hz)", reason="rate_limited")
-        slot.tokens -= 1.0
-        restart = None  # the counter of a restart this frame causes
-        gap = 0
-        if p.last_seq is not None and p.last_t is not None:
-            if frame.seq == p.last_seq:
-                raise InvalidFrame(f"stream '{frame.stream}' repeated seq {frame.seq}", reason="duplicate_seq")
-            stepped_back = frame.t < p.last_t - CLOCK_STEP_S
-            if frame.seq < p.last_seq:
-                # A sender that restarted counts from 0 again, or its clock jumped back.
-                if frame.seq == 0 or stepped_back or self._renumbered(slot, frame):
-                    restart = "stream_restarts"
-                else:
-                    raise InvalidFrame(f"stream '{frame.stream}' seq {frame.seq} arrived after {p.last_seq}",
-                                       reason="out_of_order")
-            elif stepped_back or (frame.t <= p.last_t and slot.n_time_refusals + 1 >= MAX_TIME_REFUSALS):
-                # seq goes on but the clock went back: waiting for it to catch up would
-                # freeze the stream for as long as it stepped.
-                restart = "clock_steps"
-            elif frame.t - p.last_t > self.config.streams.idle_timeout_s:
-                # A jump longer than the idle timeout: the window holds another performance.
-                restart = "time_jumps"
-            else:
-                # Relative to the last accepted frame, less the frames that arrived and
-                # were refused: only what never arrived, and only once (counted below,
-                # when this frame is accepted).
-                gap = frame.seq - max(p.last_seq, slot.last_refused_seq) - 1
-        if restart is not None:
-            self.counts[restart] += 1
-            self._queue_reset(n, p, p.last_t if p.last_t is not None else frame.t, ops)
-            p.last_seq = p.last_t = None
-            slot.dt_ema_s = None
-            slot.last_refused_seq = -1
-        elif p.last_t is not None:
-            dt = frame.t - p.last_t
-            if dt <= 0:
-                slot.n_time_refusals += 1
-                raise InvalidFrame(f"stream '{frame.stream}' time {frame.t} is not after {p.last_t}",
-                                   reason="time_not_increasing")
-            self._watch_rate(n, slot, frame, dt, ops)
-        if gap > MAX_SEQ_GAP:
-            self.counts["seq_jumps"] += 1
-        elif gap > 0:
-            self.counts["frames_lost"] += gap
-        slot.n_time_refusals = 0
-        slot.n_order_refusals, slot.last_order_refusal = 0, None
-        p.last_seq, p.last_t = frame.seq, frame.t
-        slot.n_frames += 1
+    def _check(self, n: int, slot: StreamState, frame: Frame, received_s: float, work: list[_Work]) -> None:
+        """The per-stream rules for frame ``n`` (:meth:`StreamState.accept`); queues the resets they ask for."""
+        reset_t = slot.accept(frame, received_s, self.config.streams, self.counts)
+        if reset_t is not None:
+            self._queue_reset(n, slot.pipeline, reset_t, work)
 
     @staticmethod
-    def _renumbered(slot: _StreamSlot, frame: Frame) -> bool:
-        """Whether this out-of-order frame is the MAX_ORDER_REFUSALS-th in a row of a renumbered sender.
-
-        A sender that restarts from a seq above 0 (its first frames lost on a fresh PUB, or
-        counting from 1) while its clock goes on would otherwise be refused until its seq
-        passes the old one: minutes at 120 Hz. Frames whose seq and t rise among themselves
-        are a new sequence; after MAX_ORDER_REFUSALS of them in a row the stream restarts.
-        """
-        last = slot.last_order_refusal
-        if last is not None and frame.seq > last[0] and frame.t > last[1]:
-            slot.n_order_refusals += 1
-        else:
-            slot.n_order_refusals = 1
-        slot.last_order_refusal = (frame.seq, frame.t)
-        return slot.n_order_refusals >= MAX_ORDER_REFUSALS
-
-    @staticmethod
-    def _queue_reset(n: int, p: StreamPipeline, t_s: float, ops: list[list]) -> None:
+    def _queue_reset(n: int, p: StreamPipeline, t_s: float, work: list[_Work]) -> None:
         """End the match at ``t_s`` and forget the motion: ``p.flush(t_s); p.reset()``, queued.
 
-        The featurizer resets now (the frames after this one are resampled in the first
-        pass); the match flush and the window and matcher resets wait for the frames
+        The grid restarts now (the frames after this one are resampled in the first
+        pass); the match flush and the window and matcher resets wait for the steps
         queued before them.
         """
-        ops.append([_FLUSH, n, p, t_s])
-        p.featurizer.reset()
-        ops.append([_RESET, n, p])
-
-    def _watch_rate(self, n: int, slot: _StreamSlot, frame: Frame, dt: float, ops: list[list]) -> None:
-        """Reset a stream whose frame rate changes for good (a new source on the same id)."""
-        if slot.dt_ema_s is None:
-            slot.dt_ema_s = dt
-            return
-        ratio = dt / slot.dt_ema_s
-        if 0.6 < ratio < 1.6:
-            slot.n_rate_outliers = 0
-            slot.dt_ema_s += 0.05 * (dt - slot.dt_ema_s)
-            return
-        slot.n_rate_outliers += 1
-        if slot.n_rate_outliers >= 8:
-            self.counts["rate_changes"] += 1
-            self._queue_reset(n, slot.pipeline, frame.t, ops)
-            slot.dt_ema_s = dt
-            slot.n_rate_outliers = 0
+        work.append(_Flush(n, p, t_s))
+        p.reset_grid()
+        work.append(_Reset(n, p))
 
     # -- housekeeping ---------------------------------------------------------
     def evict_idle(self, now_s: float) -> list[Event]:
@@ -412,7 +337,7 @@ class StreamTable:
         events: list[Event] = []
         for stream_id in [s for s, slot in self.streams.items() if now_s - slot.last_seen_s > timeout]:
             slot = self.streams.pop(stream_id)
-            events.extend(slot.pipeline.flush(slot.pipeline.last_t or 0.0))
+            events.extend(slot.pipeline.flush(slot.last_t or 0.0))
             self.counts["streams_evicted"] += 1
             log.info("stream '%s' evicted after %.1f s idle", stream_id, timeout)
         return events
@@ -421,7 +346,7 @@ class StreamTable:
         """End every stream (shutdown); returns their end events."""
         events: list[Event] = []
         for slot in self.streams.values():
-            events.extend(slot.pipeline.flush(slot.pipeline.last_t or 0.0))
+            events.extend(slot.pipeline.flush(slot.last_t or 0.0))
         self.streams.clear()
         return events
 
@@ -430,7 +355,7 @@ class StreamTable:
         slot = self.streams.pop(stream_id, None)
         if slot is None:
             return None
-        return slot.pipeline.flush(slot.pipeline.last_t or 0.0)
+        return slot.pipeline.flush(slot.last_t or 0.0)
 
     def swap_engine(self, engine: Engine) -> list[Event]:
         """Use a new index for every stream, at once; returns the end events of matches it ends.
@@ -447,7 +372,7 @@ class StreamTable:
         keep_matches = old.clip_names == engine.clip_names and old.clip_labels == engine.clip_labels
         events: list[Event] = []
         for slot in self.streams.values():
-            events.extend(slot.pipeline.use_engine(engine, keep_match=keep_matches))
+            events.extend(slot.pipeline.use_engine(engine, keep_match=keep_matches, t_s=slot.last_t or 0.0))
         return events
 
     def set_params(self, params: LiveParams) -> list[Event]:
@@ -459,15 +384,13 @@ class StreamTable:
         events: list[Event] = []
         for stream_id, slot in list(self.streams.items()):
             old = slot.pipeline
-            events.extend(old.flush(old.last_t or 0.0))
+            events.extend(old.flush(slot.last_t or 0.0))
             try:
                 slot.pipeline = StreamPipeline(stream_id, self.engine, self.params, old.joints, old.up,
                                                self.config.build.joint_map, event_ids=self._event_ids)
             except RigError:
                 del self.streams[stream_id]
-                continue
-            # The sender's sequence and clock go on: the rules across frames still apply.
-            slot.pipeline.last_seq, slot.pipeline.last_t = old.last_seq, old.last_t
+        # The sender's sequence and clock go on (kept in the StreamState): the rules across frames still apply.
         return events
 
     def describe(self) -> list[dict]:
@@ -475,5 +398,5 @@ class StreamTable:
         return [{"stream": s, "frames": slot.n_frames, "established": slot.established,
                  "joints": len(slot.pipeline.joints),
                  "rig": slot.pipeline.mapping.scheme, "up": slot.pipeline.up,
-                 "last_seq": slot.pipeline.last_seq, "last_t": slot.pipeline.last_t}
+                 "last_seq": slot.last_seq, "last_t": slot.last_t}
                 for s, slot in self.streams.items()]

@@ -1,14 +1,13 @@
-"""Live streams: a loaded engine and one pipeline per performer.
+"""One performer's live path: :class:`StreamPipeline`, in two halves.
 
-:class:`Engine` is a loaded index shared read-only by every stream, :class:`LiveParams` the
-per-stream settings ``set_params`` may change, and :class:`StreamPipeline` one stream's own
-path for a frame that has passed the table's checks: rig mapping to canonical joints ->
-:class:`StreamFeaturizer` (resampling by time to the analysis rate) -> nearest motion word ->
-sliding window with incremental scores -> at each hop, the top-K clips (a :class:`Rank`) and
-the hysteresis matcher's start/end events, collected in :class:`Outputs`. The table that
-routes decoded frames to the pipelines and applies the rules across streams (stream lookup,
-limits, sequence and rate checks, batching) lives in ``stream_table.py``
-(:class:`~motionwords.daemon.stream_table.StreamTable`). Nothing here opens a socket.
+:meth:`StreamPipeline.advance` takes a frame the stream table accepted: rig map to the
+canonical joints, Y-up, resampling by time to the analysis grid; a frame that completes grid
+poses gives a :class:`Step`. :func:`feature_rows` makes the feature rows of many streams'
+steps in one batch. :meth:`StreamPipeline.complete` takes a step and its rows: words, the
+sliding window's incremental scores and, at each hop, the top-K clips (a ``Rank``) and the
+matcher's start/end events, as :class:`Outputs`. :class:`LiveParams` holds what
+``set_params`` may change. The rules across frames and streams are the table's; nothing
+here opens a socket.
 """
 
 from __future__ import annotations
@@ -17,152 +16,32 @@ import math
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from motionwords.daemon.config import Config, WindowConfig, build_config_from_index
-from motionwords.daemon.engine.features import FEATURE_NAMES, N_JOINTS
-from motionwords.daemon.engine.index import MotionIndex
-from motionwords.daemon.engine.matching import Matcher, MatchEvent, MatchParams
-from motionwords.daemon.engine.poses import body_size
-from motionwords.daemon.engine.scoring_tables import ScoringTables
-from motionwords.daemon.engine.store import MANIFEST_FILE, load_index
-from motionwords.daemon.engine.stream_features import StreamFeaturizer
-from motionwords.daemon.engine.vocabularies import VocabularySet
+from motionwords.daemon.config import Config, WindowConfig
+from motionwords.daemon.engine.assign import WordAssigner
+from motionwords.daemon.engine.features import N_JOINTS
+from motionwords.daemon.loaded_index import Engine
+from motionwords.daemon.engine.matching import Matcher, MatchEvent, MatchParams, candidates_from_top
+from motionwords.daemon.engine.order_live import LiveOrder, rerank_top
+from motionwords.daemon.engine.stream_features import GridStep, StreamFeaturizer, finish_many
 from motionwords.daemon.engine.window import WindowScorer
 from motionwords.protocol import rigs
-from motionwords.protocol.errors import ConfigError, IndexFormatError, InvalidFrame
+from motionwords.protocol.errors import InvalidFrame
 from motionwords.protocol.messages import Event, Frame, Rank, RankEntry, Skeleton
+from motionwords.protocol.rigs import CANONICAL_JOINTS
 
-__all__ = ["Engine", "LiveParams", "StreamPipeline", "Outputs"]
+__all__ = ["LiveParams", "StreamPipeline", "Step", "Outputs", "feature_rows", "step_words"]
+
+#: (shoulder, elbow) of the left and right arms: the upper arms whose mean length is the body size.
+_UPPER_ARMS = tuple((CANONICAL_JOINTS.index(f"{side}_shoulder"), CANONICAL_JOINTS.index(f"{side}_elbow"))
+                    for side in ("l", "r"))
 
 #: Candidates handed to the matcher: more than top-K, so an active motion that slips to
 #: rank K+1 is still seen with its real score instead of 0.
 N_MATCH_CANDIDATES = 10
-
-
-@dataclass(frozen=True, eq=False)
-class Engine:
-    """A loaded index ready for live use; shared read-only by every stream.
-
-    Attributes
-    ----------
-    vocabulary, index
-        As fitted by the build.
-    tables : ScoringTables
-        The index's arrays for incremental scoring.
-    clip_names, clip_labels : tuple
-        Per clip id and label (label None when the library had none).
-    rate_hz : float
-        Analysis rate the index was built at.
-    path, version : str
-        Where it was loaded from and a short content id (sha256 of its arrays).
-    clips : tuple of dict
-        The manifest's per-clip metadata (id, file, sha256, label, duration_s...).
-    build_config : dict
-        The build settings the index was made with.
-    """
-
-    vocabulary: VocabularySet
-    index: MotionIndex
-    tables: ScoringTables
-    clip_names: tuple[str, ...]
-    clip_labels: tuple[str | None, ...]
-    rate_hz: float
-    path: str
-    version: str
-    clip_durations_s: tuple[float | None, ...] = ()
-    clips: tuple[dict, ...] = ()
-    build_config: dict = field(default_factory=dict)
-
-    @classmethod
-    def load(cls, path: str | Path) -> Engine:
-        """Load and validate an index directory (raises IndexFormatError naming the file).
-
-        The one place every user of an index goes through (``serve``, reload, ``query``,
-        ``tag``): :func:`~motionwords.daemon.engine.store.load_index` checks the files,
-        arrays and clip records (``engine/index_checks.py``); here the feature table and
-        the recorded build settings (``config.build_config_from_index``: the ``[build]``
-        rules, e.g. ``soft_words`` an int in 1..16, ``rate_hz`` in 1..1000 and equal to
-        the index's) are checked, and the scoring tables built.
-        """
-        loaded = load_index(path)
-        manifest_path = str(Path(path) / MANIFEST_FILE)
-        if tuple(loaded.feature_names) != tuple(FEATURE_NAMES):
-            raise IndexFormatError(
-                f"the index was built with {len(loaded.feature_names)} features "
-                f"({', '.join(loaded.feature_names[:3])}, ...); this version computes {len(FEATURE_NAMES)} "
-                f"({', '.join(FEATURE_NAMES[:3])}, ...): rebuild the index with `motionwords build`",
-                path=str(path))
-        try:
-            build = build_config_from_index(loaded.config)
-        except ConfigError as exc:
-            raise IndexFormatError(f"the index's build settings are refused: {exc}", path=manifest_path) from exc
-        section = loaded.config.get("build")
-        recorded = section if isinstance(section, dict) else loaded.config
-        if "rate_hz" in recorded and build.rate_hz != float(loaded.index.rate_hz_):
-            raise IndexFormatError(f"build.rate_hz is {build.rate_hz} but index.rate_hz is "
-                                   f"{loaded.index.rate_hz_}; they must agree", path=manifest_path)
-        try:
-            tables = ScoringTables.from_index(loaded.index)
-        except IndexFormatError as exc:
-            if exc.path is not None:
-                raise
-            raise IndexFormatError(str(exc), path=manifest_path) from exc
-        clips = tuple(loaded.clips)
-        return cls(
-            vocabulary=loaded.vocabulary,
-            index=loaded.index,
-            tables=tables,
-            clip_names=tuple(str(c.get("id", i)) for i, c in enumerate(clips)),
-            clip_labels=tuple((c.get("label") or None) for c in clips),
-            rate_hz=float(loaded.index.rate_hz_),
-            path=str(path),
-            version=str(loaded.manifest.get("arrays_sha256", ""))[:12] or "unknown",
-            clip_durations_s=tuple(_duration(c) for c in clips),
-            clips=clips,
-            build_config=dict(loaded.config),
-        )
-
-    @property
-    def n_clips(self) -> int:
-        return len(self.clip_names)
-
-    def same_words(self, other: Engine) -> bool:
-        """Whether ``other`` turns every frame into the very words this engine does.
-
-        True for the same index (same ``version``, a content hash) or, across indexes,
-        for the same analysis rate, soft-assignment settings and vocabularies (centroids,
-        scaling and blocks): a stream's window of words then means the same in both.
-        """
-        if self.version == other.version and self.version != "unknown":
-            return True
-        keys = ("soft_words", "soft_width")
-        if self.rate_hz != other.rate_hz or any(self.build_config.get(k) != other.build_config.get(k) for k in keys):
-            return False
-        a, b = _vocabulary_arrays(self.vocabulary), _vocabulary_arrays(other.vocabulary)
-        return a is not None and b is not None and len(a) == len(b) and all(
-            x.shape == y.shape and bool(np.array_equal(x, y)) for x, y in zip(a, b))
-
-
-def _vocabulary_arrays(vocabulary: object) -> list[NDArray] | None:
-    """The arrays that decide a (set of) vocabulary's words, or None when they cannot be read."""
-    try:
-        out: list[NDArray] = []
-        for v in vocabulary.vocabularies:  # type: ignore[attr-defined]
-            out += [np.asarray(v.centroids_), np.asarray(v.shift_), np.asarray(v.scale_)]
-        for block in vocabulary.blocks:  # type: ignore[attr-defined]
-            out += [np.asarray(block.columns), np.asarray(block.weight)]
-        return out
-    except AttributeError:
-        return None
-
-
-def _duration(clip: dict) -> float | None:
-    value = clip.get("duration_s")
-    return float(value) if isinstance(value, (int, float)) and value > 0 else None
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,10 +50,12 @@ class LiveParams:
 
     window: WindowConfig = field(default_factory=WindowConfig)
     match: MatchParams = field(default_factory=MatchParams)
+    #: ``rerank.live``: re-order each hop's candidates when the index has an order.npz.
+    live_order: bool = False
 
     @classmethod
     def from_config(cls, config: Config) -> LiveParams:
-        return cls(window=config.window, match=config.match)
+        return cls(window=config.window, match=config.match, live_order=config.rerank.live)
 
     @property
     def window_s(self) -> float:
@@ -201,9 +82,9 @@ class LiveParams:
         return window, hop, min_fill, event_fill
 
 
-@dataclass
+@dataclass(slots=True)
 class Outputs:
-    """What one frame produced: rankings and events to publish."""
+    """What frames produced: rankings and events to publish."""
 
     ranks: list[Rank] = field(default_factory=list)
     events: list[Event] = field(default_factory=list)
@@ -211,6 +92,70 @@ class Outputs:
     def extend(self, other: Outputs) -> None:
         self.ranks.extend(other.ranks)
         self.events.extend(other.events)
+
+
+@dataclass(slots=True, eq=False)
+class Step:
+    """A frame between :meth:`StreamPipeline.advance` and :meth:`StreamPipeline.complete`.
+
+    ``grid`` holds the grid poses the frame completed; ``received_s`` is the frame's
+    arrival time (``time.monotonic()``), from which a ranking's ``latency_ms`` counts.
+    """
+
+    pipeline: StreamPipeline
+    frame: Frame
+    received_s: float
+    grid: GridStep
+
+    def rows(self) -> NDArray[np.float32]:
+        """This step's feature rows alone, float32 (n, 41) (what :func:`feature_rows` gives it)."""
+        return self.grid.featurizer.finish(self.grid)
+
+
+def feature_rows(steps: list[Step]) -> list[NDArray[np.float32]]:
+    """The feature rows of every step, float32 (n_i, 41) each, as one numpy batch.
+
+    Steps of several streams in any interleaving, each stream's in the order made; each
+    step gets the very bits :meth:`Step.rows` gives it.
+    """
+    return finish_many([step.grid for step in steps])
+
+
+#: One step's words: int32 (n, m) and float32 (n, m) weights, or None for hard words.
+Words = tuple[NDArray[np.int32], "NDArray[np.float32] | None"]
+
+
+def step_words(steps: list[Step], rows: list[NDArray[np.float32]]) -> list[Words]:
+    """The words of every step's ``rows``, in one kernel call per engine (a group has one).
+
+    Each step gets the very words ``engine.assigner.assign(rows)`` gives it alone: a row's
+    words never depend on the other rows of a call (``WordAssigner.assign_many``).
+    """
+    out: list[Words | None] = [None] * len(steps)
+    by_assigner: dict[int, tuple[WordAssigner, list[int]]] = {}
+    for i, step in enumerate(steps):
+        assigner = step.pipeline.engine.assigner
+        by_assigner.setdefault(id(assigner), (assigner, []))[1].append(i)
+    for assigner, indices in by_assigner.values():
+        for i, words in zip(indices, assigner.assign_many([rows[i] for i in indices])):
+            out[i] = words
+    return out  # type: ignore[return-value]  # every index was filled
+
+
+def _body_size(pos: NDArray[np.float64]) -> float:
+    """``poses.body_size(pos[None])[0]`` for one pose (15, 3), in scalar arithmetic: the same bits.
+
+    numpy sums the three squares left to right and the mean is (left + right) / 2; Python
+    floats do the very same IEEE operations, without the fancy indexing per pose.
+    """
+    (ls, le), (rs, re) = _UPPER_ARMS
+    rows = pos[[ls, le, rs, re]].tolist()
+    (ax, ay, az), (bx, by, bz), (cx, cy, cz), (dx, dy, dz) = rows
+    x, y, z = ax - bx, ay - by, az - bz
+    left = math.sqrt(x * x + y * y + z * z)
+    x, y, z = cx - dx, cy - dy, cz - dz
+    right = math.sqrt(x * x + y * y + z * z)
+    return (left + right) / 2.0
 
 
 class StreamPipeline:
@@ -252,28 +197,26 @@ class StreamPipeline:
         self.up = up
         window, hop, min_fill, self._event_fill = params.frames(engine.rate_hz)
         self.featurizer = StreamFeaturizer(engine.rate_hz)
-        # Live words are assigned the way the index counted its documents (build.fit_engine):
-        # one word per frame for one plain vocabulary and hard assignment, otherwise the
-        # build.soft_words nearest words of every vocabulary, weighted.
-        vocabulary = engine.vocabulary
-        self._soft_words = int(engine.build_config.get("soft_words", 1))
-        self._soft_width = float(engine.build_config.get("soft_width", 1.5))
-        self._weighted = self._soft_words > 1 or not vocabulary.is_plain
+        # Live words are assigned the way the index counted its documents (one assigner per engine).
         self.scorer = WindowScorer(engine.tables, window, hop, min_fill_frames=min_fill,
-                                   n_words_per_frame=self._soft_words * vocabulary.n_blocks)
+                                   n_words_per_frame=engine.assigner.n_words_per_frame)
         self.matcher = Matcher(params.match, event_ids=event_ids)
-        self._vocab_transform = vocabulary.vocabularies[0]._transform
-        self._vocab_transform_soft = vocabulary._transform_soft
-        # The rig map and the turn to Y-up as one gather (rigs._canonical_take), known once
+        # Order-aware re-ranking of each hop's candidates when the index has an order.npz (order.py).
+        self._window_frames = window
+        self.order = LiveOrder(engine.order, window) if engine.order is not None and params.live_order else None
+        # The rig map and the turn to Y-up as one gather (rigs.canonical_take), known once
         # the up axis is: given by the sender, or detected from the first frame.
         self._take: NDArray[np.intp] | None = None
         self._signs: NDArray[np.float64] | None = None
         if up is not None:
-            self._take, self._signs = rigs._canonical_take(self.mapping.indices, up)
-        self.last_seq: int | None = None
-        self.last_t: float | None = None
+            self._take, self._signs = self._gather(up)
         # (seq, grid time, pose (15, 3) float64) of the newest analysis-grid pose not taken yet.
         self._pose: tuple[int, float, NDArray[np.float64]] | None = None
+
+    def _gather(self, up: str) -> tuple[NDArray[np.intp], NDArray[np.float64] | None]:
+        """``rigs.canonical_take`` as a (15, 3) index into a frame's positions, and the signs."""
+        flat, signs = rigs.canonical_take(self.mapping.indices, up)
+        return flat.reshape(N_JOINTS, 3), signs
 
     def check_pose(self, frame: Frame) -> None:
         """Refuse a frame whose pose gives no up axis to detect (InvalidFrame ``degenerate_pose``).
@@ -290,64 +233,113 @@ class StreamPipeline:
                                    f"detected from its pose ({exc}); send `up` or a real pose",
                                    reason="degenerate_pose") from exc
 
-    def use_engine(self, engine: Engine, keep_match: bool) -> list[Event]:
+    def use_engine(self, engine: Engine, keep_match: bool, t_s: float) -> list[Event]:
         """Go on with ``engine``, which assigns the same words (``Engine.same_words``).
 
         The window's words stay and are scored against the new index at once (so the next
-        hop ranks as usual); the match goes on when ``keep_match``, else it ends here (its
-        end events are returned, named from the old index).
+        hop ranks as usual); the match goes on when ``keep_match``, else it ends here at
+        ``t_s`` (its end events are returned, named from the old index).
         """
-        events = [] if keep_match else self.flush(self.last_t or 0.0)
+        events = [] if keep_match else self.flush(t_s)
         self.engine = engine
         self.scorer.use_tables(engine.tables)
+        self.order = (LiveOrder(engine.order, self._window_frames)
+                      if engine.order is not None and self.params.live_order else None)
         return events
 
     def reset(self) -> None:
         """Forget the motion so far (window, features, match); keep the rig."""
-        self.featurizer.reset()
-        self._reset_scoring()
+        self.reset_grid()
+        self.reset_scoring()
 
-    def _reset_scoring(self) -> None:
-        # The part of reset() after the featurizer's, which StreamTable.handle_many defers.
+    def reset_grid(self) -> None:
+        """The resampling half of :meth:`reset`: the next frame starts a new analysis grid."""
+        self.featurizer.reset()
+
+    def reset_scoring(self) -> None:
+        """The scoring half of :meth:`reset`: empty window, idle matcher.
+
+        Separate so that a batch can restart the grid while the steps queued before it
+        are still to be completed.
+        """
         self.scorer.reset()
         self.matcher.reset()
+        if self.order is not None:
+            self.order.reset()
 
-    def push(self, frame: Frame, received_s: float) -> Outputs:
-        """Feed one frame; returns the rankings and events it completes.
+    def ranks_due(self, t_s: float) -> bool:
+        """Whether a frame at ``t_s`` would most likely complete a ranking (a peek; nothing changes)."""
+        n_rows = self.featurizer.rows_at(t_s)
+        return n_rows > 0 and self.scorer.due_after(n_rows)
 
-        ``received_s`` is ``time.monotonic()`` when the frame arrived, for the latency field.
-        """
-        out = Outputs()
-        self._push(frame, received_s, out)
-        return out
+    def advance(self, frame: Frame, received_s: float) -> Step | None:
+        """First half: rig map, Y-up and resampling of a frame of this stream's joints.
 
-    def _push(self, frame: Frame, received_s: float, out: Outputs) -> None:
-        """:meth:`push`, appending to ``out``; ``frame`` is a valid Frame of this stream's joints."""
-        self.check_pose(frame)
-        step = self._advance(frame)
-        if step is not None:
-            self._complete(frame, received_s, self.featurizer._finish(*step), out)
-
-    def _advance(self, frame: Frame) -> tuple[NDArray[np.float64], bool] | None:
-        """First half of :meth:`_push`: rig map, Y-up and resampling; the featurizer's step or None.
-
-        A Frame has already checked its positions (float32, shape, finite), so this and
-        :meth:`_complete` call the engine's private twins, which skip those checks.
+        Returns the :class:`Step` to :meth:`complete` when the frame completes grid poses,
+        else None (most frames at 120 Hz onto a 30 Hz grid). ``frame`` was accepted by the
+        table (a decoded Frame: positions float32, shape and finite checked).
         """
         if self._take is None:
             if self.up is None:
                 self.up = rigs.detect_up_axis(frame.positions[self.mapping.indices][None])
-            self._take, self._signs = rigs._canonical_take(self.mapping.indices, self.up)
-        # float64 once, here: the featurizer computes in float64 and keeps this array.
-        canonical = frame.positions.reshape(-1).take(self._take).astype(np.float64).reshape(N_JOINTS, 3)
-        if self._signs is not None:
-            canonical *= self._signs
-        step = self.featurizer._advance(canonical, frame.t)
-        if step is not None:
-            # The newest grid pose, for the skeleton topic (take_skeleton): kept, not copied.
-            f = self.featurizer
-            self._pose = (frame.seq, f._t0 + (f._next_k - 1) / f.rate_hz, step[0][-1])
-        return step
+            self._take, self._signs = self._gather(self.up)
+        # One gather into (15, 3), then float64 once (times the signs: exact, +-1): the
+        # featurizer computes in float64 and keeps this array.
+        picked = frame.positions.take(self._take)
+        canonical = picked.astype(np.float64) if self._signs is None else picked * self._signs
+        grid = self.featurizer.advance(canonical, frame.t)
+        if grid is None:
+            return None
+        # The newest grid pose, for the skeleton topic (take_skeleton): kept, not copied.
+        self._pose = (frame.seq, grid.t_s, grid.positions[-1])
+        return Step(self, frame, received_s, grid)
+
+    def complete(self, step: Step, rows: NDArray[np.float32], assigned: Words | None = None) -> Outputs | None:
+        """Second half: a step's feature rows -> words -> window; at a hop, the ranking and events.
+
+        ``rows`` are the step's (:func:`feature_rows` or :meth:`Step.rows`), ``assigned``
+        their words when known (:func:`step_words`; None assigns here); steps are completed
+        in the order :meth:`advance` made them. None when no hop is due.
+        """
+        words, weights = self.engine.assigner.assign(rows) if assigned is None else assigned
+        self.scorer.push_trusted(words, weights)
+        if self.order is not None:
+            self.order.push(rows)
+        if not self.scorer.due():
+            return None
+        self.scorer.clear_due()
+        return self._rank(step)
+
+    def _rank(self, step: Step) -> Outputs:
+        engine, top_k = self.engine, self.params.top_k
+        top = self.scorer.top(min(max(top_k, N_MATCH_CANDIDATES), engine.n_clips))
+        if self.order is not None:
+            top = rerank_top(self.order, top, engine.tables.doc_start_s, engine.tables.doc_end_s, engine.rate_hz)
+        scores = [min(max(score, 0.0), 1.0) for score in top.scores.tolist()]
+        clips = top.clips.tolist()
+        starts, ends = engine.tables.doc_start_s, engine.tables.doc_end_s
+        entries: list[RankEntry] = []
+        for clip, score, doc in zip(clips[:top_k], scores, top.docs.tolist()):
+            start_s = float(starts[doc]) if doc >= 0 and starts is not None else 0.0
+            end_s = float(ends[doc]) if doc >= 0 and ends is not None else 0.0
+            duration_s = engine.clip_durations_s[clip]
+            if duration_s is not None:
+                # SPEC 4.2: start_s <= end_s <= clip_duration_s; the float32 span tables,
+                # widened, can overshoot the float64 duration by their rounding.
+                start_s, end_s = min(start_s, duration_s), min(end_s, duration_s)
+            entries.append(RankEntry(clip=clip, name=engine.clip_names[clip], label=engine.clip_labels[clip],
+                                     score=score, start_s=start_s, end_s=end_s, clip_duration_s=duration_s))
+        # Until the window holds event_min_fill of its words the matcher sees no candidate:
+        # rankings go out early, but a start on a second of motion is too often wrong.
+        frame, n_filled = step.frame, self.scorer.window.n_filled
+        candidates = (candidates_from_top(clips, scores, engine.clip_names, engine.clip_labels)
+                      if n_filled >= self._event_fill else [])
+        events = self._events(self.matcher.update(frame.t, candidates))
+        latency_ms = (time.monotonic() - step.received_s) * 1000.0
+        # The seconds the window actually holds (a third of window_s while it fills).
+        rank = Rank(stream=self.stream, seq=frame.seq, t=frame.t, latency_ms=latency_ms,
+                    results=tuple(entries), window_s=n_filled / engine.rate_hz)
+        return Outputs([rank], events)
 
     def take_skeleton(self) -> Skeleton | None:
         """The newest analysis-grid pose made since the last call, as a :class:`Skeleton`, or None.
@@ -360,51 +352,10 @@ class StreamPipeline:
             return None
         seq, t, pos = self._pose
         self._pose = None
-        size = float(body_size(pos[None])[0])
+        size = _body_size(pos)
         if not size > 0.0:  # a collapsed pose: nothing to scale by
             return None
         return Skeleton(stream=self.stream, seq=seq, t=t, positions=(pos / size).astype(np.float32), body_size=size)
-
-    def _complete(self, frame: Frame, received_s: float, features: NDArray[np.float32], out: Outputs) -> None:
-        """Second half of :meth:`_push`: the frame's feature rows -> words -> window, and at a hop
-        the ranking and the matcher's events."""
-        if self._weighted:
-            self.scorer._push(*self._vocab_transform_soft(features, self._soft_words, self._soft_width))
-        else:
-            self.scorer._push(self._vocab_transform(features).reshape(-1, 1), None)
-        if not self.scorer.due():
-            return
-        self.scorer.clear_due()
-        n_candidates = max(self.params.top_k, N_MATCH_CANDIDATES)
-        top = self.scorer.top(min(n_candidates, self.engine.n_clips))
-        tables = self.engine.tables
-        entries: list[RankEntry] = []
-        candidates = []
-        starts, ends = tables.doc_start_s, tables.doc_end_s
-        for clip, score, doc in zip(top.clips.tolist(), top.scores.tolist(), top.docs.tolist()):
-            name, label = self.engine.clip_names[clip], self.engine.clip_labels[clip]
-            score = min(max(score, 0.0), 1.0)
-            candidates.append((label or name, clip, label, score))
-            if len(entries) < self.params.top_k:
-                start_s = float(starts[doc]) if doc >= 0 and starts is not None else 0.0
-                end_s = float(ends[doc]) if doc >= 0 and ends is not None else 0.0
-                duration_s = self.engine.clip_durations_s[clip]
-                if duration_s is not None:
-                    # SPEC 4.2: start_s <= end_s <= clip_duration_s; the float32 span tables,
-                    # widened, can overshoot the float64 duration by their rounding.
-                    start_s, end_s = min(start_s, duration_s), min(end_s, duration_s)
-                entries.append(RankEntry(clip=clip, name=name, label=label, score=score,
-                                         start_s=start_s, end_s=end_s, clip_duration_s=duration_s))
-        # Until the window holds event_min_fill of its words the matcher sees no candidate:
-        # rankings go out early, but a start on a second of motion is too often wrong.
-        if self.scorer.window.n_filled < self._event_fill:
-            candidates = []
-        out.events.extend(self._events(self.matcher.update(frame.t, candidates)))
-        latency_ms = (time.monotonic() - received_s) * 1000.0
-        # The seconds the window actually holds (a third of window_s while it fills).
-        window_s = self.scorer.window.n_filled / self.engine.rate_hz
-        out.ranks.append(Rank(stream=self.stream, seq=frame.seq, t=frame.t, latency_ms=latency_ms,
-                              results=tuple(entries), window_s=window_s))
 
     def flush(self, t_s: float) -> list[Event]:
         """End an active match (the stream stops or is evicted)."""
@@ -414,4 +365,3 @@ class StreamPipeline:
         return [Event(stream=self.stream, kind=e.kind, event_id=e.event_id, clip=e.clip,
                       name=self.engine.clip_names[e.clip], label=e.label, score=e.score,
                       t=e.t_s, duration_s=e.duration_s) for e in events]
-

@@ -2,32 +2,30 @@
 
 This module reads and writes the BioVision Hierarchy format (0 to 6 channels per joint,
 any rotation order per joint, position channels in any order, End Sites, LF/CRLF/CR
-line ends, tabs) and finds BVH files under folders. Turning channel values into world
-joint positions lives in :mod:`motionwords.protocol.kinematics`. Neither knows anything
-about joint *names*: mapping a rig onto motionwords' canonical joints and fixing the up
-axis live in :mod:`motionwords.protocol.rigs`.
+line ends, tabs) and finds BVH files under folders. The HIERARCHY section's parser and
+:class:`Skeleton` live in :mod:`motionwords.protocol.bvh_hierarchy` (importable from here
+too), the MOTION block's numbers in :mod:`motionwords.protocol.bvh_frames`, world joint positions in :mod:`motionwords.protocol.kinematics`, joint *names* (rig
+mapping, up axis) in :mod:`motionwords.protocol.rigs`.
 """
 
 from __future__ import annotations
 
 import contextlib
-import functools
 import io
-import math
 import os
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
 
+from motionwords.protocol.bvh_frames import parse_frames
+from motionwords.protocol.bvh_hierarchy import CHANNEL_NAMES, Skeleton, parse_hierarchy
 from motionwords.protocol.errors import BvhError
 from motionwords.protocol.safe_files import open_regular, scan_paths
 
-__all__ = ["Skeleton", "Motion", "parse_bvh", "read_bvh", "format_bvh", "write_bvh", "find_bvh_files",
+__all__ = ["CHANNEL_NAMES", "Skeleton", "Motion", "parse_bvh", "parse_bvh_bytes", "read_bvh", "format_bvh", "write_bvh", "find_bvh_files",
            "scan_bvh_paths", "MIN_FRAME_TIME_S", "MAX_FRAME_TIME_S", "MAX_DURATION_S", "MAX_BVH_BYTES"]
 
 #: ``Frame Time`` accepted, seconds: 1 MHz to 1 frame a second covers every capture system;
@@ -41,45 +39,7 @@ MAX_DURATION_S = 6 * 3600.0
 #: Largest BVH file read, bytes (2 GiB: 6 hours at 120 Hz of a 100-channel rig is ~1.5 GB).
 MAX_BVH_BYTES = 2 << 30
 
-#: Channel names, lower-cased as matched -> the spelling stored in :attr:`Skeleton.channels`.
-CHANNEL_NAMES: dict[str, str] = {
-    f"{axis}{kind}": f"{axis.upper()}{kind}" for kind in ("position", "rotation") for axis in "xyz"
-}
 _WHITESPACE = b" \t\r\n\x0b\x0c"
-
-
-@dataclass(frozen=True, slots=True, eq=False)
-class Skeleton:
-    """A BVH HIERARCHY.
-
-    Attributes
-    ----------
-    names : tuple of str, length n_joints
-        Joint names in file order (the ROOT first). End Sites are not joints.
-    parents : int32 (n_joints,)
-        Index of each joint's parent, ``-1`` for the root. ``parents[j] < j``.
-    offsets : float64 (n_joints, 3)
-        OFFSET of each joint from its parent, in file units.
-    channels : tuple of tuple of str, length n_joints
-        Each joint's CHANNELS in file order, e.g. ``("Xposition", "Yposition",
-        "Zposition", "Zrotation", "Xrotation", "Yrotation")``. 0, 3 or 6 entries.
-    end_sites : tuple of (int, (float, float, float))
-        ``(parent joint index, offset)`` of every End Site, in file order.
-    """
-
-    names: tuple[str, ...]
-    parents: np.ndarray
-    offsets: np.ndarray
-    channels: tuple[tuple[str, ...], ...]
-    end_sites: tuple[tuple[int, tuple[float, float, float]], ...] = ()
-
-    @property
-    def n_joints(self) -> int:
-        return len(self.names)
-
-    @property
-    def n_channels(self) -> int:
-        return sum(len(c) for c in self.channels)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -171,7 +131,20 @@ def parse_bvh(text: str, path: str | None = None) -> Motion:
     >>> m.values.ravel().tolist(), m.frame_time_s
     ([10.0, 20.0], 0.5)
     """
-    data = text.encode("utf-8", "replace")
+    return parse_bvh_bytes(text.encode("utf-8", "replace"), path)
+
+
+def parse_bvh_bytes(data: bytes, path: str | None = None) -> Motion:
+    """:func:`parse_bvh` of the UTF-8 text ``data``, without decoding it first.
+
+    ``parse_bvh(text)`` is ``parse_bvh_bytes(text.encode("utf-8", "replace"))``; for bytes
+    already in memory (an ASCII file, as BVH files are) this skips the decode and encode of
+    the whole file. Same results and errors; names are read as UTF-8 (bad bytes replaced).
+
+    >>> parse_bvh_bytes(b"HIERARCHY\\nROOT a\\n{\\nOFFSET 0 0 0\\nCHANNELS 1 Yrotation\\n}\\n"
+    ...                 b"MOTION\\nFrames: 1\\nFrame Time: .5\\n10\\n").values.tolist()
+    [[10.0]]
+    """
     head = _parse_header(data, path)
     return _motion(head, data[head.body_at :], path)
 
@@ -206,7 +179,7 @@ def _parse_header(data: bytes, path: str | None) -> _Header:
     motion_at = _find_motion_keyword(data)
     header = (data if motion_at < 0 else data[:motion_at]).decode("utf-8", "replace")
     try:
-        skeleton = _parse_hierarchy(header, motion_at >= 0)
+        skeleton = parse_hierarchy(header, motion_at >= 0)
     except BvhError as exc:  # raised without a path: the cache is shared by all files
         raise BvhError(str(exc), path=path, line=exc.line) from None
     line_no = header.count("\n") + 1  # line of the MOTION keyword
@@ -235,7 +208,7 @@ def _parse_header(data: bytes, path: str | None) -> _Header:
 def _motion(head: _Header, body: bytes, path: str | None) -> Motion:
     if b"\n" not in body and b"\r" in body:
         body = body.replace(b"\r", b"\n")
-    values = _parse_frames(body, head.first_line, head.n_frames, head.skeleton, path)
+    values = parse_frames(body, head.first_line, head.n_frames, head.skeleton, path)
     return Motion(skeleton=head.skeleton, frame_time_s=head.frame_time_s, values=values, path=path)
 
 
@@ -276,216 +249,6 @@ def _header_value(data: bytes, pos: int, line_no: int, path: str | None, key: st
     except ValueError:
         raise BvhError(f"{key} must be a{'n integer' if kind is int else ' number'}, got {value.strip()!r}",
                        path=path, line=line_no) from None
-
-
-def _parse_frames(body: bytes, first_line: int, n_frames: int, skeleton: Skeleton, path: str | None) -> NDArray[np.float64]:
-    """Channel values of the MOTION block ``body`` (frame lines, maybe trailing blanks).
-
-    Fast path: one ``np.fromstring`` over the whole block (newlines are whitespace to
-    it), accepted when it parses, holds ``n_frames * n_channels`` values and all are
-    finite. Otherwise :func:`_scan_frames` finds and reports the offending line.
-    """
-    n_channels = skeleton.n_channels
-    with warnings.catch_warnings():
-        # numpy < 2.x only warns (and returns a prefix) on unparseable text.
-        warnings.simplefilter("error", DeprecationWarning)
-        try:
-            flat = np.fromstring(body, dtype=np.float64, sep=" ")
-        except (ValueError, DeprecationWarning):
-            flat = None
-    # One NaN or inf makes the sum non-finite; a sum that merely overflows sends a
-    # valid block down the slow path, which then accepts it.
-    if flat is not None and flat.size == n_frames * n_channels and math.isfinite(flat.sum()):
-        return flat.reshape(n_frames, n_channels)
-    return _scan_frames(body, first_line, n_frames, skeleton, path)
-
-
-def _scan_frames(body: bytes, first_line: int, n_frames: int, skeleton: Skeleton, path: str | None) -> NDArray[np.float64]:
-    """Line-by-line parse (slow path): raises on the first bad line, else the values."""
-    n_channels = skeleton.n_channels
-    rows: list[NDArray[np.float64]] = []
-    last_line = first_line - 1
-    for line_no, raw in enumerate(body.split(b"\n"), start=first_line):
-        text = raw.decode("utf-8", "replace").strip()
-        if not text:
-            continue
-        if len(rows) == n_frames:
-            raise BvhError(f"more frame lines than 'Frames: {n_frames}'", path=path, line=line_no)
-        row = _parse_row(text, line_no, path)
-        if row.size != n_channels:
-            raise BvhError(f"frame {len(rows) + 1} has {row.size} values; the hierarchy declares {n_channels} channels",
-                           path=path, line=line_no)
-        bad = np.flatnonzero(~np.isfinite(row))
-        if bad.size:
-            raise BvhError(f"non-finite value {text.split()[bad[0]]!r} in channel {_channel_label(skeleton, int(bad[0]))}",
-                           path=path, line=line_no)
-        rows.append(row)
-        last_line = line_no
-    if len(rows) < n_frames:
-        raise BvhError(f"MOTION block ends after {len(rows)} frames; 'Frames: {n_frames}' declared (file truncated?)",
-                       path=path, line=last_line + 1)
-    return np.array(rows, dtype=np.float64).reshape(n_frames, n_channels)
-
-
-def _parse_row(text: str, line_no: int, path: str | None) -> NDArray[np.float64]:
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", DeprecationWarning)
-        try:
-            return np.fromstring(text, dtype=np.float64, sep=" ")
-        except (ValueError, DeprecationWarning):
-            pass
-    for token in text.split():
-        try:
-            np.fromstring(token, dtype=np.float64, sep=" ")
-        except (ValueError, DeprecationWarning):
-            raise BvhError(f"non-numeric token {token!r} in the MOTION block", path=path, line=line_no) from None
-    raise BvhError(f"unparseable frame line {text[:60]!r}", path=path, line=line_no)
-
-
-def _channel_label(skeleton: Skeleton, column: int) -> str:
-    for name, chans in zip(skeleton.names, skeleton.channels):
-        if column < len(chans):
-            return f"{column + 1} ({name} {chans[column]})"
-        column -= len(chans)
-    return str(column)  # unreachable for a valid column
-
-
-@functools.lru_cache(maxsize=32)
-def _parse_hierarchy(header: str, has_motion: bool) -> Skeleton:
-    """Scan of the HIERARCHY section (everything before ``MOTION``), one statement a step.
-
-    Tokens come from one ``str.split``; a statement (``OFFSET x y z``, ``CHANNELS n
-    ...``, ``JOINT name {``) is consumed by slicing, and line numbers are recovered only
-    when raising. Cached on the text, since a library is mostly files of one rig (the
-    arrays of the shared :class:`Skeleton` are read-only); errors carry no path.
-    """
-    header = header.removeprefix("\ufeff").replace("{", " { ").replace("}", " } ")
-    tokens = header.split()
-    names: list[str] = []
-    parents: list[int] = []
-    offsets: list[tuple[float, float, float] | None] = []
-    channels: list[tuple[str, ...]] = []
-    end_sites: list[list] = []  # [parent, offset or None]
-    stack: list[int] = []  # open joints; -1 marks an open End Site
-    i = 0
-
-    def fail(message: str, at: int) -> BvhError:
-        return BvhError(message, line=_line_of_token(header, at))
-
-    if not tokens or tokens[0].upper() != "HIERARCHY":
-        raise fail(f"expected HIERARCHY, got {tokens[0] if tokens else 'an empty file'!r}", 0)
-    if len(tokens) < 2 or tokens[1].upper() != "ROOT":
-        raise fail(f"expected ROOT after HIERARCHY, got {tokens[1] if len(tokens) > 1 else 'nothing'!r}", 1)
-    i = 1
-    try:
-        while True:
-            word = tokens[i]
-            kind = _KEYWORDS.get(word) or _KEYWORDS.get(word.upper())
-            j = stack[-1] if stack else -2
-            if kind == "OFFSET":
-                try:
-                    xyz = (float(tokens[i + 1]), float(tokens[i + 2]), float(tokens[i + 3]))
-                except ValueError:
-                    raise fail(f"OFFSET needs 3 numbers, got {' '.join(tokens[i + 1 : i + 4])!r}", i) from None
-                if j >= 0 and offsets[j] is not None or j == -1 and end_sites[-1][1] is not None:
-                    raise fail("a second OFFSET in the same block", i)
-                if j >= 0:
-                    offsets[j] = xyz
-                else:
-                    end_sites[-1][1] = xyz
-                i += 4
-            elif kind == "CHANNELS" and j >= 0:
-                if channels[j]:
-                    raise fail(f"joint {names[j]!r} has two CHANNELS lines", i)
-                count = tokens[i + 1]
-                if not count.isdigit() or int(count) > 6:
-                    raise fail(f"CHANNELS count must be an integer 0..6, got {count!r}", i + 1)
-                words = tokens[i + 2 : i + 2 + int(count)]
-                chans = tuple(_CHANNEL_SPELLING.get(w) or _channel_name(w, names[j], fail, i + 2 + k)
-                              for k, w in enumerate(words))
-                if len(set(chans)) != len(chans):
-                    raise fail(f"a channel is repeated for joint {names[j]!r}: {' '.join(words)}", i)
-                if len(chans) < int(count):
-                    raise IndexError
-                channels[j] = chans
-                i += 2 + len(chans)
-            elif kind == "JOINT" and j >= 0 or kind == "ROOT" and i == 1:
-                start = i = i + 1
-                if tokens[i] in ("{", "}"):
-                    raise fail(f"{word} has no name", i)
-                i += 1  # the first word is the name even if it reads "Root" or "End"
-                while tokens[i] != "{":  # more words: a name holding spaces, up to the brace
-                    if _KEYWORDS.get(tokens[i].upper()):
-                        raise fail(f"expected '{{' after {word} {' '.join(tokens[start:i])}", i)
-                    i += 1
-                names.append(" ".join(tokens[start:i]))
-                parents.append(j if j >= 0 else -1)
-                offsets.append(None)
-                channels.append(())
-                stack.append(len(names) - 1)
-                i += 1
-            elif kind == "END" and j >= 0:
-                if tokens[i + 1].upper() != "SITE" or tokens[i + 2] != "{":
-                    raise fail(f"expected 'End Site {{', got {' '.join(tokens[i : i + 3])!r}", i)
-                end_sites.append([j, None])
-                stack.append(-1)
-                i += 3
-            elif kind == "}":
-                if j >= 0 and offsets[j] is None or j == -1 and end_sites[-1][1] is None:
-                    raise fail(f"{'End Site' if j == -1 else 'joint ' + repr(names[j])} has no OFFSET", i)
-                stack.pop()
-                i += 1
-                if not stack:
-                    break
-            else:
-                where = "an End Site" if j == -1 else f"joint {names[j]!r}"
-                raise fail(f"unexpected {word!r} inside {where}", i)
-    except IndexError:
-        where = "the ROOT line" if not stack else "an End Site" if stack[-1] < 0 else f"joint {names[stack[-1]]!r}"
-        tail = "before MOTION (missing '}'?)" if has_motion else "and the file has no MOTION section"
-        raise fail(f"the hierarchy ends inside {where} {tail}", len(tokens)) from None
-    if i < len(tokens):
-        raise fail(f"unexpected {tokens[i]!r} after the root joint closed (only one ROOT is supported)", i)
-    skeleton = Skeleton(
-        names=tuple(names),
-        parents=np.asarray(parents, dtype=np.int32),
-        offsets=np.asarray(offsets, dtype=np.float64).reshape(len(names), 3),
-        channels=tuple(channels),
-        end_sites=tuple((parent, offset) for parent, offset in end_sites),
-    )
-    if not (np.isfinite(skeleton.offsets).all() and np.isfinite([o for _, o in end_sites]).all()):
-        at = next(k for k, w in enumerate(tokens) if w.upper() == "OFFSET"
-                  and not all(np.isfinite(float(v)) for v in tokens[k + 1 : k + 4]))
-        raise fail(f"OFFSET must be finite, got {' '.join(tokens[at + 1 : at + 4])}", at)
-    if skeleton.n_channels == 0:
-        raise fail("the hierarchy declares no CHANNELS at all", len(tokens))
-    skeleton.parents.flags.writeable = False
-    skeleton.offsets.flags.writeable = False
-    return skeleton
-
-
-_KEYWORDS = {w: w for w in ("ROOT", "JOINT", "OFFSET", "CHANNELS", "END", "{", "}")} | {"End": "END"}
-#: Exact spellings first (the common case), lower-case spellings as the fallback.
-_CHANNEL_SPELLING = {v: v for v in CHANNEL_NAMES.values()} | CHANNEL_NAMES
-
-
-def _channel_name(word: str, joint: str, fail, at: int) -> str:
-    name = CHANNEL_NAMES.get(word.lower())
-    if name is None:
-        raise fail(f"unknown channel {word!r} for joint {joint!r} (expected {', '.join(CHANNEL_NAMES.values())};"
-                   " or the CHANNELS count is too large)", at)
-    return name
-
-
-def _line_of_token(header: str, index: int) -> int:
-    """1-based line of the ``index``-th token of ``header`` (tokenised as in the scan)."""
-    seen = 0
-    lines = header.split("\n")
-    for line_no, line in enumerate(lines, start=1):
-        seen += len(line.split())
-        if seen > index:
-            return line_no
-    return len(lines)
 
 
 # --------------------------------------------------------------------------- writing

@@ -12,6 +12,8 @@ Everything the project raises on purpose derives from :class:`MotionwordsError`:
     ├── BvhError                 a BVH file we cannot read (has .path, .line)
     ├── RigError                 a skeleton lacking canonical joints (has .missing)
     ├── ConfigError              a bad configuration value (has .key)
+    ├── ParameterError           an engine parameter out of range (has .parameter; also a ValueError)
+    ├── UsageError               a command line that cannot run as given (the CLI exits 2)
     └── IndexFormatError         an index directory we refuse to load (has .path)
 
 Third-party exceptions (msgpack, tomllib, numpy) are translated once, at the edge,
@@ -37,6 +39,8 @@ __all__ = [
     "BvhError",
     "RigError",
     "ConfigError",
+    "ParameterError",
+    "UsageError",
     "IndexFormatError",
 ]
 
@@ -179,6 +183,22 @@ class ConfigError(MotionwordsError):
     def __init__(self, message: str, *, key: str | None = None) -> None:
         self.key = key
         super().__init__(f"config key '{key}': {message}" if key else message)
+
+
+class ParameterError(MotionwordsError, ValueError):
+    """An engine parameter out of its range; ``parameter`` is its name in the engine (``enter``).
+
+    The engine knows no config keys: the config layer turns this into a ``ConfigError``
+    naming the key (``match.enter``). A ``ValueError`` too, as a bad argument is.
+    """
+
+    def __init__(self, message: str, *, parameter: str | None = None) -> None:
+        self.parameter = parameter
+        super().__init__(message)
+
+
+class UsageError(MotionwordsError):
+    """A command line that cannot run as given: a flag value out of range, flags that do not go together."""
 
 
 class IndexFormatError(MotionwordsError):

@@ -1,11 +1,13 @@
-"""Field rules shared by every message: numbers, strings, "printable", names and skeletons.
+"""Field rules shared by every message and setting: numbers, ranges, strings, "printable", poses.
 
-The message classes in ``messages`` and the decoders in ``wire`` and ``osc`` check their
-fields with the private helpers here, so that a rule (and the ``reason`` its violation
-is counted under) is written once. The public validators, :func:`validate_stream_id`,
-:func:`validate_joint_names` and :func:`validate_skeleton`, are for the daemon's control
-commands, which take the same names from ``args`` that frames carry. Byte layouts and
-topics live in ``wire``; size bounds in ``limits``.
+Each check takes the field's owner and name, returns the value normalised (``int``,
+``float``, ``str``) and raises a :class:`~motionwords.protocol.errors.DecodeError` whose
+``reason`` is the one its violation is counted under (``bad_schema``: the wrong type;
+``bad_value``: the right type, a value not allowed), so that a rule is written once for
+the message classes in ``messages``, the decoders in ``wire`` and ``osc`` and the daemon's
+control commands. :func:`check_range` is the one range rule for configuration and engine
+parameters too: it raises the error class its caller names. Stream ids, joint names and
+the ``Limits`` that bound them live in ``names``; byte layouts and topics in ``wire``.
 
 "Printable" is defined by code points, not by Python's ``str.isprintable`` (which also
 refuses the no-break space and the zero-width space): a string is printable unless it
@@ -17,33 +19,39 @@ not bytes and not UTF-16 units.
 
 from __future__ import annotations
 
-import functools
 import math
 import re
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from motionwords.protocol.errors import DecodeError, InvalidFrame, LimitExceeded
-from motionwords.protocol.limits import DEFAULT_LIMITS, Limits
+from motionwords.protocol.errors import ConfigError, DecodeError, InvalidFrame, ParameterError
 
 __all__ = [
-    "check_len",
     "NOT_PRINTABLE",
+    "PRINTABLE_RULE",
     "is_printable",
-    "validate_stream_id",
-    "validate_joint_names",
-    "validate_skeleton",
+    "check_range",
+    "schema_error",
+    "value_error",
+    "check_int",
+    "check_float",
+    "check_str",
+    "check_id",
+    "check_stream",
+    "check_plain",
+    "check_positions",
 ]
 
 #: The code points a stream id, joint name or skeleton id may not hold (see the module doc).
 NOT_PRINTABLE = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029\ud800-\udfff]")
+#: How error messages state the rule of :func:`is_printable`.
+PRINTABLE_RULE = "printable (no U+0000-U+001F, U+007F-U+009F, U+2028, U+2029 or surrogates)"
 
-# Control args/results are free-form; this bounds how deep _check_plain walks them.
+# Control args/results are free-form; this bounds how deep check_plain walks them.
 _MAX_PLAIN_DEPTH = 32
 _INT_MIN, _INT_MAX = -(2**63), 2**64 - 1  # what msgpack can carry
-_PRINTABLE_RULE = "printable (no U+0000-U+001F, U+007F-U+009F, U+2028, U+2029 or surrogates)"
-_NAMES_RULE = "joint names must be non-empty printable str"
 
 
 def is_printable(text: str) -> bool:
@@ -55,97 +63,151 @@ def is_printable(text: str) -> bool:
     return NOT_PRINTABLE.search(text) is None
 
 
-def _schema(owner: str, name: str, rule: str, value: Any) -> DecodeError:
+def _interval(lo: float | None, hi: float | None, lo_open: bool, hi_open: bool) -> str:
+    if lo is not None and hi is not None:
+        return f"in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+    if lo is not None:
+        return f"{'>' if lo_open else '>='} {lo}"
+    if hi is not None:
+        return f"{'<' if hi_open else '<='} {hi}"
+    return "finite"
+
+
+def check_range(name: str, value: Any, *, lo: float | None = None, hi: float | None = None,
+                lo_open: bool = False, hi_open: bool = False, integer: bool = False,
+                error: type[Exception] = ConfigError) -> Any:
+    """``value`` if it is a number (an int when ``integer``) within the bounds, else ``error``.
+
+    The one range rule of the project: configuration keys, engine parameters and limits
+    all state it the same way. ``lo``/``hi`` are inclusive unless ``lo_open``/``hi_open``;
+    ``None`` leaves that side unbounded. ``bool`` is never a number here (``true`` in TOML
+    is a mistake, not 1), and NaN lies in no range.
+
+    Parameters
+    ----------
+    name : str
+        A config key (``"window.hop_s"``) or parameter name. ``value`` is returned unchanged.
+    integer : bool
+        Require an int (numpy integers count), not a float such as ``2.0``.
+    error : type of Exception
+        The class raised. :class:`~motionwords.protocol.errors.ConfigError` (the default)
+        gets ``key=name`` and the message ``"must be <rule>, got <value>"``; any other class
+        gets ``"<name> must be <rule>, got <value>"`` (a ``ProtocolError`` with reason
+        ``bad_value``, or ``bad_schema`` for a value of the wrong type).
+
+    Raises
+    ------
+    error
+        The message names the key, the rule and what arrived.
+
+    Examples
+    --------
+    >>> check_range("window.top_k", 5, lo=1, integer=True)
+    5
+    >>> check_range("window.hop_s", 0.0, lo=0.0, hi=10.0, lo_open=True)
+    Traceback (most recent call last):
+    ...
+    motionwords.protocol.errors.ConfigError: config key 'window.hop_s': must be in (0.0, 10.0], got 0.0
+    >>> check_range("limits.max_joints", True, lo=1, integer=True)
+    Traceback (most recent call last):
+    ...
+    motionwords.protocol.errors.ConfigError: config key 'limits.max_joints': must be an int >= 1, got bool True
+    """
+    kind = (int, np.integer) if integer else (int, float, np.integer, np.floating)
+    wrong_type = isinstance(value, bool) or not isinstance(value, kind)
+    if not wrong_type:
+        below = lo is not None and not (value > lo if lo_open else value >= lo)
+        above = hi is not None and not (value < hi if hi_open else value <= hi)
+        # NaN compares false with everything: with no bound at all it still fails here.
+        if not (below or above or (isinstance(value, (float, np.floating)) and not math.isfinite(value))):
+            return value
+    rule = ("an int " if integer else "a number " if wrong_type else "") + _interval(lo, hi, lo_open, hi_open)
+    raise _range_error(name, value, "a finite number" if rule == "finite" else rule, wrong_type, error)
+
+
+def _range_error(name: str, value: Any, rule: str, wrong_type: bool, error: type[Exception]) -> Exception:
+    got = f"{type(value).__name__} {value!r:.60}" if wrong_type else f"{value!r:.60}"
+    if issubclass(error, ConfigError):
+        return error(f"must be {rule}, got {got}", key=name)
+    if issubclass(error, DecodeError):
+        return error(f"{name} must be {rule}, got {got}", reason="bad_schema" if wrong_type else "bad_value")
+    if issubclass(error, ParameterError):
+        return error(f"{name} must be {rule}, got {got}", parameter=name)
+    return error(f"{name} must be {rule}, got {got}")
+
+
+def schema_error(owner: str, name: str, rule: str, value: Any) -> DecodeError:
+    """``bad_schema``: ``owner.name`` has the wrong type (the error, to raise)."""
     return DecodeError(
         f"{owner}.{name} must be {rule}, got {type(value).__name__} {value!r:.60}",
         reason="bad_schema",
     )
 
 
-def _bad_value(owner: str, name: str, rule: str, value: Any) -> DecodeError:
+def value_error(owner: str, name: str, rule: str, value: Any) -> DecodeError:
+    """``bad_value``: ``owner.name`` has the right type and a value not allowed (the error, to raise)."""
     return DecodeError(f"{owner}.{name} must be {rule}, got {value!r:.60}", reason="bad_value")
 
 
-def _int(owner: str, name: str, value: Any, minimum: int | None = 0) -> int:
-    # numpy ints are welcome from local callers; bools are not ints here.
+def check_int(owner: str, name: str, value: Any, minimum: int | None = 0) -> int:
+    """``value`` as an int >= ``minimum`` (``None``: any) that msgpack can carry (64 bits).
+
+    numpy integers are welcome from local callers; ``bool`` is not an int here.
+    """
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise _schema(owner, name, "an int", value)
+        raise schema_error(owner, name, "an int", value)
     value = int(value)
     if minimum is not None and value < minimum:
-        raise _bad_value(owner, name, f"an int >= {minimum}", value)
+        raise value_error(owner, name, f"an int >= {minimum}", value)
     if not _INT_MIN <= value <= _INT_MAX:
-        raise _bad_value(owner, name, "an int that fits in 64 bits", value)
+        raise value_error(owner, name, "an int that fits in 64 bits", value)
     return value
 
 
-def _float(owner: str, name: str, value: Any, lo: float | None = None, hi: float | None = None) -> float:
+def check_float(owner: str, name: str, value: Any, lo: float | None = None, hi: float | None = None) -> float:
+    """``value`` as a finite float in ``[lo, hi]`` (either side ``None``: unbounded)."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise _schema(owner, name, "a number", value)
+        raise schema_error(owner, name, "a number", value)
     try:
         value = float(value)
     except OverflowError:  # an int beyond float range, from a local caller
-        raise _bad_value(owner, name, "a finite number", value) from None
+        raise value_error(owner, name, "a finite number", value) from None
     if not math.isfinite(value):
-        raise _bad_value(owner, name, "a finite number", value)
+        raise value_error(owner, name, "a finite number", value)
     if lo is not None and value < lo:
-        raise _bad_value(owner, name, f"a number >= {lo}" if hi is None else f"in [{lo}, {hi}]", value)
+        raise value_error(owner, name, f"a number >= {lo}" if hi is None else f"in [{lo}, {hi}]", value)
     if hi is not None and value > hi:
-        raise _bad_value(owner, name, f"a number <= {hi}" if lo is None else f"in [{lo}, {hi}]", value)
+        raise value_error(owner, name, f"a number <= {hi}" if lo is None else f"in [{lo}, {hi}]", value)
     return value
 
 
-def _str(owner: str, name: str, value: Any, *, optional: bool = False, empty: bool = False) -> str | None:
+def check_str(owner: str, name: str, value: Any, *, optional: bool = False, empty: bool = False) -> str | None:
+    """``value`` if it is a str (non-empty unless ``empty``; or ``None`` when ``optional``)."""
     if value is None and optional:
         return None
     if not isinstance(value, str):
-        raise _schema(owner, name, "a str" + (" or None" if optional else ""), value)
+        raise schema_error(owner, name, "a str" + (" or None" if optional else ""), value)
     if not value and not empty:
-        raise _bad_value(owner, name, "a non-empty str", value)
+        raise value_error(owner, name, "a non-empty str", value)
     return value
 
 
-def _id(owner: str, name: str, value: Any) -> str:
+def check_id(owner: str, name: str, value: Any) -> str:
     """A non-empty printable str: stream ids and skeleton ids (lengths are checked by the caller)."""
-    text = _str(owner, name, value)
-    assert text is not None  # _str without optional never returns None
+    text = check_str(owner, name, value)
+    assert text is not None  # check_str without optional never returns None
     # Ids end up in topics, OSC addresses and log lines.
     if not is_printable(text):
-        raise _bad_value(owner, name, _PRINTABLE_RULE, text)
+        raise value_error(owner, name, PRINTABLE_RULE, text)
     return text
 
 
-def _stream(owner: str, value: Any) -> str:
-    return _id(owner, "stream", value)
+def check_stream(owner: str, value: Any) -> str:
+    """``owner.stream``: :func:`check_id` of a stream id."""
+    return check_id(owner, "stream", value)
 
 
-def check_len(value: Any, what: str, limit: int, limit_name: str) -> None:
-    """Refuse a string longer than ``limit`` code points as ``too_long``, naming ``limit_name``."""
-    if isinstance(value, str) and len(value) > limit:
-        raise LimitExceeded(f"{what} {value[:40]!r}... is {len(value)} characters; the limit is "
-                            f"{limit_name}={limit}", reason="too_long")
-
-
-# A stream sends the same names with every frame: checking each distinct tuple once
-# takes the name loop off the hot path.
-@functools.lru_cache(maxsize=256)
-def _joint_names_problem(joints: tuple[Any, ...]) -> str | None:
-    # Printable: names are written into OSC strings, where a NUL would end them.
-    if not all(isinstance(name, str) and name and is_printable(name) for name in joints):
-        return _NAMES_RULE
-    if len(set(joints)) != len(joints):
-        dup = next(name for i, name in enumerate(joints) if name in joints[:i])
-        return f"joint names must be unique; {dup!r} appears twice"
-    return None
-
-
-def _names_problem(joints: tuple[Any, ...]) -> str | None:
-    try:
-        return _joint_names_problem(joints)
-    except TypeError:  # an unhashable element: certainly not a str
-        return _NAMES_RULE
-
-
-def _check_plain(value: Any, where: str, depth: int = 0) -> None:
+def check_plain(value: Any, where: str, depth: int = 0) -> None:
     """Refuse anything msgpack cannot carry as plain data (numpy scalars, objects)."""
     if depth > _MAX_PLAIN_DEPTH:
         raise DecodeError(f"{where} nests deeper than {_MAX_PLAIN_DEPTH} levels", reason="bad_schema")
@@ -157,14 +219,14 @@ def _check_plain(value: Any, where: str, depth: int = 0) -> None:
         return
     if isinstance(value, (list, tuple)):
         for i, item in enumerate(value):
-            _check_plain(item, f"{where}[{i}]", depth + 1)
+            check_plain(item, f"{where}[{i}]", depth + 1)
         return
     if isinstance(value, dict):
         for key, item in value.items():
             if not isinstance(key, str):
                 raise DecodeError(f"{where} has a {type(key).__name__} key {key!r:.40}; keys must be str",
                                   reason="bad_schema")
-            _check_plain(item, f"{where}[{key!r}]", depth + 1)
+            check_plain(item, f"{where}[{key!r}]", depth + 1)
         return
     raise DecodeError(
         f"{where} is a {type(value).__module__}.{type(value).__name__}; only None, bool, int, float, "
@@ -173,82 +235,30 @@ def _check_plain(value: Any, where: str, depth: int = 0) -> None:
     )
 
 
-def validate_stream_id(stream: Any, limits: Limits = DEFAULT_LIMITS) -> str:
-    """``stream`` if it is a valid stream id, as a frame's ``stream`` must be.
+def check_positions(pos: Any, owner: str, n_joints: int | None) -> NDArray[np.float32]:
+    """``pos`` as a read-only float32 (n, 3) array, n >= 1 (= ``n_joints`` when given), all finite.
 
-    Raises
-    ------
-    DecodeError
-        ``bad_schema`` (not a str), ``bad_value`` (empty or not printable).
-    LimitExceeded
-        ``too_long``: more than ``limits.max_stream_id_len`` code points.
+    ``InvalidFrame``: ``bad_shape`` (not numbers of that shape), ``non_finite`` (NaN, inf,
+    or beyond float32). The caller's array is copied unless it is already read-only float32.
     """
-    text = _stream("stream id", stream)
-    check_len(text, "stream id", limits.max_stream_id_len, "max_stream_id_len")
-    return text
-
-
-def validate_joint_names(joints: Any, limits: Limits = DEFAULT_LIMITS, *, owner: str = "joints") -> tuple[str, ...]:
-    """``joints`` as a tuple if it is a valid joint-name list, as a frame's ``joints`` must be.
-
-    Checked in this order: a list or tuple (``bad_schema``); at most ``limits.max_joints``
-    names (``too_many_joints``); at least one, each a non-empty printable str, no two equal
-    (``bad_joints``); each at most ``limits.max_name_len`` code points (``too_long``).
-
-    Raises
-    ------
-    DecodeError, LimitExceeded, InvalidFrame
-        With the reasons above.
-    """
-    if not isinstance(joints, (list, tuple)):
-        raise _schema(owner, "joints", "an array of str", joints)
-    if len(joints) > limits.max_joints:
-        raise LimitExceeded(f"{owner} names {len(joints)} joints; the limit is max_joints={limits.max_joints}",
-                            reason="too_many_joints")
-    names = tuple(joints)
-    if not names:
-        raise InvalidFrame(f"{owner} names no joints; at least one is needed", reason="bad_joints")
-    problem = _names_problem(names)
-    if problem is not None:
-        raise InvalidFrame(f"{owner}: {problem}, got {names!r:.80}", reason="bad_joints")
-    longest = max(names, key=len)
-    check_len(longest, "joint name", limits.max_name_len, "max_name_len")
-    return names
-
-
-def validate_skeleton(skeleton: Any, joints: Any, limits: Limits = DEFAULT_LIMITS) -> tuple[str, ...]:
-    """The joint names of a ``declare_skeleton`` command, checked as a frame's are.
-
-    Parameters
-    ----------
-    skeleton : str
-        The skeleton id: non-empty, printable, at most ``limits.max_name_len`` code points.
-    joints : list of str
-        Its joint names, with the rules of :func:`validate_joint_names`.
-    limits : Limits
-
-    Returns
-    -------
-    tuple of str
-        The names, ready to store.
-
-    Raises
-    ------
-    ProtocolError
-        ``DecodeError`` (``bad_schema``, ``bad_value``), ``LimitExceeded`` (``too_long``,
-        ``too_many_joints``) or ``InvalidFrame`` (``bad_joints``): the reasons a frame
-        carrying the same id or names would be refused with. The id is checked first.
-
-    Examples
-    --------
-    >>> validate_skeleton("rig-a", ["hips", "head"])
-    ('hips', 'head')
-    >>> validate_skeleton("rig-a", ["hips", "hips"])
-    Traceback (most recent call last):
-    ...
-    motionwords.protocol.errors.InvalidFrame: skeleton 'rig-a': joint names must be unique; 'hips' appears twice, got ('hips', 'hips')
-    """
-    sk = _id("declare_skeleton", "skeleton", skeleton)
-    check_len(sk, "skeleton id", limits.max_name_len, "max_name_len")
-    return validate_joint_names(joints, limits, owner=f"skeleton {sk!r:.60}")
-
+    try:
+        # float64 input beyond float32 range becomes inf here; non_finite reports it.
+        with np.errstate(over="ignore", invalid="ignore"):
+            pos = np.asarray(pos, dtype=np.float32)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise InvalidFrame(f"{owner}: positions are not numeric (n_joints, 3): {exc}",
+                           reason="bad_shape") from exc
+    if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] == 0:
+        raise InvalidFrame(f"{owner}: positions must have shape (n_joints >= 1, 3), got {pos.shape}",
+                           reason="bad_shape")
+    if n_joints is not None and pos.shape[0] != n_joints:
+        raise InvalidFrame(f"{owner} names {n_joints} joints but carries {pos.shape[0]} positions",
+                           reason="bad_shape")
+    if not np.isfinite(pos).all():
+        bad = int(np.flatnonzero(~np.isfinite(pos).all(axis=1))[0])
+        raise InvalidFrame(f"{owner}: position of joint {bad} is not finite ({pos[bad].tolist()})",
+                           reason="non_finite")
+    if pos.flags.writeable:
+        pos = pos.copy()  # the caller keeps its array; ours must not change under us
+        pos.flags.writeable = False
+    return pos

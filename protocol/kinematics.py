@@ -218,33 +218,8 @@ class _FkPlan:
         self.inner, self.leaves = index(inner), index(leaves)  # file index of each k, each l
         self.leaf_parent = index([slot[parents[old]] for old in leaves])
 
-        first_column = np.cumsum([0] + [len(c) for c in channels]).tolist()
         n_inner = len(inner)
-        # Rows of local (3, 4, n_inner) [translation column 3], leaf_t (3, n_leaves), angle (3, n_inner).
-        fills: list[tuple[list[int], ...]] = [([], [], [], []) for _ in range(3)]
-        orders: dict[tuple[int, ...], list[int]] = {}
-        for old, chans in enumerate(channels):
-            k = slot[old]
-            columns = {name: first_column[old] + c for c, name in enumerate(chans)}
-            for axis, name in enumerate(("Xposition", "Yposition", "Zposition")):
-                row = (axis * 4 + 3) * n_inner + k if is_inner[old] else axis * len(leaves) + k
-                fill = fills[0 if is_inner[old] else 1]
-                if name in columns:
-                    fill[0].append(row)
-                    fill[1].append(columns[name])
-                else:
-                    fill[2].append(row)
-                    fill[3].append(3 * old + axis)
-            if is_inner[old]:
-                rotations = [name for name in chans if name.endswith("rotation")]
-                axes = [_AXIS[name[0]] for name in rotations]
-                for s, name in enumerate(rotations):
-                    fills[2][0].append(s * n_inner + k)
-                    fills[2][1].append(columns[name])
-                for s in range(len(axes), 3):  # padding slots: angle 0
-                    fills[2][2].append(s * n_inner + k)
-                    fills[2][3].append(0)
-                orders.setdefault(tuple(axes + [a for a in range(3) if a not in axes]), []).append(k)
+        fills, orders = _fill_rows(channels, slot, is_inner, n_inner, len(leaves))
         self.fills = [_Fill(*map(index, fill)) for fill in fills]
         self.angle_scale = np.full(3 * n_inner, np.pi / 180.0, dtype=np.float32)
         self.groups = []
@@ -263,3 +238,34 @@ class _FkPlan:
             self.levels.append((lo, hi, index([slot[parents[old]] for old in inner[lo:hi]])))
             lo = hi
 
+
+def _fill_rows(channels: tuple[tuple[str, ...], ...], slot: dict[int, int], is_inner: list[bool], n_inner: int,
+               n_leaves: int) -> tuple[list[tuple[list[int], ...]], dict[tuple[int, ...], list[int]]]:
+    """Row lists of :class:`_Fill` for local, leaf_t and angle, and the inner joints of each rotation order."""
+    first_column = np.cumsum([0] + [len(c) for c in channels]).tolist()
+    # Rows of local (3, 4, n_inner) [translation column 3], leaf_t (3, n_leaves), angle (3, n_inner).
+    fills: list[tuple[list[int], ...]] = [([], [], [], []) for _ in range(3)]
+    orders: dict[tuple[int, ...], list[int]] = {}
+    for old, chans in enumerate(channels):
+        k = slot[old]
+        columns = {name: first_column[old] + c for c, name in enumerate(chans)}
+        for axis, name in enumerate(("Xposition", "Yposition", "Zposition")):
+            row = (axis * 4 + 3) * n_inner + k if is_inner[old] else axis * n_leaves + k
+            fill = fills[0 if is_inner[old] else 1]
+            if name in columns:
+                fill[0].append(row)
+                fill[1].append(columns[name])
+            else:
+                fill[2].append(row)
+                fill[3].append(3 * old + axis)
+        if is_inner[old]:
+            rotations = [name for name in chans if name.endswith("rotation")]
+            axes = [_AXIS[name[0]] for name in rotations]
+            for s, name in enumerate(rotations):
+                fills[2][0].append(s * n_inner + k)
+                fills[2][1].append(columns[name])
+            for s in range(len(axes), 3):  # padding slots: angle 0
+                fills[2][2].append(s * n_inner + k)
+                fills[2][3].append(0)
+            orders.setdefault(tuple(axes + [a for a in range(3) if a not in axes]), []).append(k)
+    return fills, orders

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 from motionwords.protocol.errors import ConfigError
+from motionwords.protocol.fields import check_range
 
 __all__ = ["Limits", "DEFAULT_LIMITS"]
 
@@ -53,16 +54,7 @@ class Limits:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            # bool is an int subclass; "max_joints = true" in TOML is a mistake, not 1.
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise ConfigError(
-                    f"must be a positive int, got {type(value).__name__} {value!r}",
-                    key=f"limits.{f.name}",
-                )
-            if value < 1:
-                raise ConfigError(f"must be >= 1, got {value}", key=f"limits.{f.name}")
-
+            check_range(f"limits.{f.name}", getattr(self, f.name), lo=1, integer=True, error=ConfigError)
 
 #: The limits used when the caller passes none (the daemon's defaults too).
 DEFAULT_LIMITS = Limits()

@@ -9,18 +9,12 @@ and :func:`event_message` build datagrams for TouchDesigner, Max or Unity, and
 :func:`frame_bundle` / :func:`frame_messages` build a sender's. Sockets are the
 caller's business: this module only turns bytes into messages and back.
 
-Inbound datagrams are split by our own bounded walker and only the messages are
-handed to python-osc's ``OscMessage``: its ``OscBundle`` loops forever on a
-negative element size (a 20-byte datagram hangs it), recurses once per nested
-bundle and logs to the root logger; ``OscMessage`` raises a bare
-``UnicodeDecodeError`` on non-UTF-8 strings and silently skips unknown type tags.
-Bundle time tags are ignored: a frame's time is its own ``t``.
+Datagrams are split, parsed and built by :mod:`motionwords.protocol.osc_codec` (its walker's
+functions are importable from here too). Bundle time tags are ignored: a frame's time is its own ``t``.
 """
 
 from __future__ import annotations
 
-import functools
-import re
 import struct
 from collections.abc import Hashable
 from dataclasses import dataclass, field
@@ -29,33 +23,27 @@ from typing import Any, cast
 import numpy as np
 from numpy.typing import NDArray
 from pythonosc import osc_message
-from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
-from pythonosc.osc_message_builder import OscMessageBuilder
-from pythonosc.parsing import osc_types
 
 from motionwords.protocol.errors import DecodeError, InvalidFrame, LimitExceeded, ProtocolError
 from motionwords.protocol.limits import DEFAULT_LIMITS, Limits
 from motionwords.protocol.messages import Event, Frame, Rank, RankEntry
+from motionwords.protocol.osc_codec import (
+    build_bundle,
+    build_message,
+    int_arg,
+    is_bundle,
+    is_number,
+    message_address,
+    osc_name,
+    parse_message,
+    read_string,
+    split_datagram,
+)
 
 __all__ = [
-    "ADDR_FRAME",
-    "ADDR_JOINT",
-    "ADDR_COMMIT",
-    "ADDR_MATCH",
-    "ADDR_EVENT",
-    "RANK_FIELDS",
-    "REASONS",
-    "osc_name",
-    "rank_address",
-    "OscFrameAssembler",
-    "rank_bundle",
-    "event_message",
-    "frame_bundle",
-    "frame_messages",
-    "is_bundle",
-    "split_datagram",
-    "message_address",
-    "parse_message",
+    "ADDR_FRAME", "ADDR_JOINT", "ADDR_COMMIT", "ADDR_MATCH", "ADDR_EVENT", "RANK_FIELDS", "REASONS",
+    "osc_name", "rank_address", "OscFrameAssembler", "rank_bundle", "event_message", "frame_bundle",
+    "frame_messages", "is_bundle", "split_datagram", "message_address", "parse_message",
 ]
 
 #: Inbound: stream s, seq i|h, t f|d|i|h [, units s [, up s ("" = detect)]]. Opens a frame.
@@ -70,6 +58,9 @@ ADDR_MATCH = "/mw/match"
 ADDR_EVENT = "/mw/event"
 #: Outbound numeric channels per rank slot: /mw/<stream>/rank/<i>/<field>.
 RANK_FIELDS = ("score", "clip", "phase")
+_INBOUND = (ADDR_FRAME, ADDR_JOINT, ADDR_COMMIT)
+_JOINT_HEAD = b"/mw/joint\x00\x00\x00,sfff\x00\x00\x00"  # address and type tags of (name s, x y z f)
+_XYZ = struct.Struct(">fff")
 
 #: Every ``reason`` ``OscFrameAssembler.feed`` can raise with.
 REASONS = (
@@ -86,136 +77,16 @@ REASONS = (
     "bad_value", "bad_shape", "non_finite", "bad_joints",  # from Frame, as in wire
 )
 
-_BUNDLE_PREFIX = b"#bundle\x00"
-_BUNDLE_HEADER_BYTES = 16  # "#bundle\0" + 8-byte time tag
-_MAX_BUNDLE_DEPTH = 8
-_ARG_TAGS = frozenset("ifhds")  # all our messages need; arrays, blobs, T/F/N are refused
-_INT32_MAX = 2**31 - 1
-_UNSAFE_OSC_CHARS = re.compile(r"[^A-Za-z0-9_-]")
-# python-osc's ParseErrors and, from OscMessage, bare UnicodeDecodeError (a ValueError);
-# the rest guard against other python-osc versions. Translated once, in _parse.
-_OSC_ERRORS = (osc_types.ParseError, osc_message.ParseError, ValueError, IndexError, TypeError,
-               struct.error, OverflowError)
-
-
-@functools.lru_cache(maxsize=256)
-def osc_name(stream: str) -> str:
-    """``stream`` made safe for one OSC address part: ``[A-Za-z0-9_-]``, others become ``_``.
-
-    TouchDesigner turns addresses into channel names, so only the plainest
-    characters survive. Distinct ids can collide ("a b", "a_b"); ``/mw/match``
-    carries the exact id.
-
-    >>> osc_name("stage 1/left")
-    'stage_1_left'
-    """
-    return _UNSAFE_OSC_CHARS.sub("_", stream)
-
-
 def rank_address(stream: str, i: int, field_name: str) -> str:
-    """``/mw/<osc_name(stream)>/rank/<i>/<field_name>``, ``i`` 0-based, field in RANK_FIELDS."""
+    """``/mw/<osc_name(stream)>/rank/<i>/<field_name>``, ``i`` 0-based, field in RANK_FIELDS.
+
+    >>> rank_address("stage 1/left", 0, "score")
+    '/mw/stage_1_left/rank/0/score'
+    """
     return f"/mw/{osc_name(stream)}/rank/{i}/{field_name}"
 
 
 # -- inbound ------------------------------------------------------------------------
-
-
-def _split_bundle(dgram: bytes, depth: int, out: list[bytes]) -> None:
-    """Append the message elements of bundle ``dgram`` to ``out``, depth-first, in order."""
-    if len(dgram) < _BUNDLE_HEADER_BYTES:
-        raise DecodeError(f"OSC bundle is {len(dgram)} bytes, shorter than its 16-byte header",
-                          reason="osc_parse")
-    i = _BUNDLE_HEADER_BYTES
-    while i < len(dgram):
-        if i + 4 > len(dgram):
-            raise DecodeError(f"OSC bundle element size truncated at byte {i}", reason="osc_parse")
-        size = int.from_bytes(dgram[i:i + 4], "big", signed=True)
-        i += 4
-        if size <= 0 or size % 4 or i + size > len(dgram):
-            raise DecodeError(f"OSC bundle element at byte {i - 4} has size {size}; it must be a positive "
-                              f"multiple of 4 within the {len(dgram)}-byte bundle", reason="osc_parse")
-        element = dgram[i:i + size]
-        i += size
-        if element.startswith(b"/"):
-            out.append(element)
-        elif element.startswith(_BUNDLE_PREFIX):
-            if depth >= _MAX_BUNDLE_DEPTH:
-                raise DecodeError(f"OSC bundles nest deeper than {_MAX_BUNDLE_DEPTH}", reason="osc_parse")
-            _split_bundle(element, depth + 1, out)
-        else:
-            raise DecodeError(f"OSC bundle element {element[:16]!r} is neither a message nor a bundle",
-                              reason="osc_parse")
-
-
-def _parse(element: bytes, any_address: bool = False) -> tuple[str, list[Any]]:
-    """(address, args) of one OSC message; only our three inbound addresses pass (unless ``any_address``)."""
-    # OSC pads every part to 4 bytes; python-osc would zero-fill a cut-off final float.
-    if len(element) % 4:
-        raise DecodeError(f"OSC message of {len(element)} bytes; OSC messages are a multiple of 4 bytes",
-                          reason="osc_parse")
-    try:
-        address, index = osc_types.get_string(element, 0)
-        tags, _ = osc_types.get_string(element, index) if index < len(element) else (",", index)
-    except _OSC_ERRORS as exc:
-        raise DecodeError(f"OSC message {element[:24]!r} does not parse: {exc}", reason="osc_parse") from exc
-    if not any_address and address not in (ADDR_FRAME, ADDR_JOINT, ADDR_COMMIT):
-        raise DecodeError(f"OSC address {address!r:.60} is not one of {ADDR_FRAME}, {ADDR_JOINT}, "
-                          f"{ADDR_COMMIT}", reason="osc_address")
-    if not tags.startswith(",") or not _ARG_TAGS.issuperset(tags[1:]):
-        raise DecodeError(f"{address}: type tags {tags!r:.40} must be ',' then only i, h, f, d, s",
-                          reason="osc_args")
-    try:
-        return address, osc_message.OscMessage(element).params
-    except _OSC_ERRORS as exc:
-        raise DecodeError(f"{address}: arguments do not parse: {exc}", reason="osc_parse") from exc
-
-
-# Public pieces of the bounded walker, for other OSC-based inputs (protocol/vmc.py).
-def is_bundle(datagram: bytes) -> bool:
-    """True when ``datagram`` is an OSC bundle (starts with ``#bundle\\0``)."""
-    return bytes(datagram[:8]) == _BUNDLE_PREFIX
-
-
-def split_datagram(datagram: bytes, limits: Limits = DEFAULT_LIMITS) -> list[bytes]:
-    """The OSC messages of one datagram, in order: itself, or a bundle's messages depth-first.
-
-    Raises ``LimitExceeded`` (``too_large``: over ``max_message_bytes``) or ``DecodeError``
-    (``osc_parse``: neither a message nor a well-framed bundle, nesting > 8). Bundle time
-    tags are ignored. The messages are not parsed: see :func:`message_address` and
-    :func:`parse_message`.
-    """
-    n_bytes = memoryview(datagram).nbytes
-    if n_bytes > limits.max_message_bytes:
-        raise LimitExceeded(f"OSC datagram is {n_bytes} bytes; the limit is max_message_bytes="
-                            f"{limits.max_message_bytes}", reason="too_large")
-    datagram = bytes(datagram)
-    if datagram.startswith(_BUNDLE_PREFIX):
-        out: list[bytes] = []
-        _split_bundle(datagram, 0, out)
-        return out
-    if not datagram.startswith(b"/"):
-        raise DecodeError(f"datagram {datagram[:16]!r} is neither an OSC message nor a bundle", reason="osc_parse")
-    return [datagram]
-
-
-def message_address(element: bytes) -> str:
-    """The address of one OSC message from :func:`split_datagram`; ``DecodeError`` ``osc_parse`` if none."""
-    if len(element) % 4:
-        raise DecodeError(f"OSC message of {len(element)} bytes; OSC messages are a multiple of 4 bytes",
-                          reason="osc_parse")
-    try:
-        return osc_types.get_string(element, 0)[0]
-    except _OSC_ERRORS as exc:
-        raise DecodeError(f"OSC message {element[:24]!r} does not parse: {exc}", reason="osc_parse") from exc
-
-
-def parse_message(element: bytes) -> tuple[str, list[Any]]:
-    """(address, args) of one OSC message, any address; tags outside ``ifhds`` are ``osc_args``."""
-    return _parse(element, any_address=True)
-
-
-def _is_number(x: Any) -> bool:
-    return type(x) is int or type(x) is float
 
 
 @dataclass(slots=True)
@@ -290,26 +161,24 @@ class OscFrameAssembler:
             is still open. Any error on a ``/mw/joint`` drops that source's open frame; a
             refused ``/mw/commit`` leaves it open.
         """
-        n_bytes = memoryview(datagram).nbytes
-        if n_bytes > self.limits.max_message_bytes:
-            raise LimitExceeded(f"OSC datagram is {n_bytes} bytes; the limit is max_message_bytes="
-                                f"{self.limits.max_message_bytes}", reason="too_large")
-        datagram = bytes(datagram)
-        if datagram.startswith(_BUNDLE_PREFIX):
-            return self._feed_bundle(datagram)
-        if not datagram.startswith(b"/"):
-            raise DecodeError(f"datagram {datagram[:16]!r} is neither an OSC message nor a bundle",
-                              reason="osc_parse")
-        address, args = _parse(datagram)
+        elements = split_datagram(datagram, self.limits)
+        if is_bundle(datagram):
+            return self._feed_bundle(elements)
+        address, args = parse_message(elements[0], _INBOUND)
         return self._feed_plain(address, args, source)
 
-    def _feed_bundle(self, datagram: bytes) -> list[Frame]:
-        elements: list[bytes] = []
-        _split_bundle(datagram, 0, elements)
+    def _feed_bundle(self, elements: list[bytes]) -> list[Frame]:
         frames: list[Frame] = []
         current: _Partial | None = None
         for element in elements:
-            address, args = _parse(element)
+            if current is not None and element.startswith(_JOINT_HEAD):
+                # The common element, read straight: what parse_message reads for it.
+                name = read_string(element, len(_JOINT_HEAD))
+                if name is not None and name[1] + _XYZ.size <= len(element):
+                    args = [name[0], *_XYZ.unpack_from(element, name[1])]
+                    self._add_joint(current, self._joint_name(args), args)
+                    continue
+            address, args = parse_message(element, _INBOUND)
             if address == ADDR_FRAME:
                 if current is not None:
                     frames.append(current.commit())
@@ -378,7 +247,7 @@ class OscFrameAssembler:
         return partial
 
     def _header(self, args: list[Any]) -> _Partial:
-        if not (3 <= len(args) <= 5 and type(args[0]) is str and type(args[1]) is int and _is_number(args[2])
+        if not (3 <= len(args) <= 5 and type(args[0]) is str and type(args[1]) is int and is_number(args[2])
                 and all(type(a) is str for a in args[3:])):
             raise DecodeError(f"{ADDR_FRAME} takes (stream s, seq i, t f [, units s [, up s]]), got "
                               f"{args!r:.80}", reason="osc_args")
@@ -392,7 +261,7 @@ class OscFrameAssembler:
         return _Partial(stream=stream, seq=args[1], t=float(args[2]), units=units, up=up)
 
     def _joint_name(self, args: list[Any]) -> str:
-        if not (len(args) == 4 and type(args[0]) is str and all(_is_number(a) for a in args[1:])):
+        if not (len(args) == 4 and type(args[0]) is str and all(is_number(a) for a in args[1:])):
             raise DecodeError(f"{ADDR_JOINT} takes (name s, x f, y f, z f), got {args!r:.80}", reason="osc_args")
         if len(args[0]) > self.limits.max_name_len:
             raise LimitExceeded(f"joint name {args[0][:40]!r}... is {len(args[0])} characters; the limit is "
@@ -420,24 +289,6 @@ class OscFrameAssembler:
 
 
 # -- outbound -----------------------------------------------------------------------
-
-
-def _message(address: str, *args: tuple[Any, str]) -> osc_message.OscMessage:
-    builder = OscMessageBuilder(address=address)
-    for value, tag in args:
-        builder.add_arg(value, tag)
-    return builder.build()
-
-
-def _bundle(messages: list[osc_message.OscMessage]) -> bytes:
-    builder = OscBundleBuilder(IMMEDIATELY)
-    for msg in messages:
-        builder.add_content(msg)
-    return builder.build().dgram
-
-
-def _int_arg(value: int) -> tuple[int, str]:
-    return (value, "i") if -_INT32_MAX - 1 <= value <= _INT32_MAX else (value, "h")
 
 
 def _phase(entry: RankEntry) -> float:
@@ -495,14 +346,14 @@ def rank_bundle(rank: Rank, clip_count: int | None = None, *, n_slots: int | Non
             score, clip, phase = entry.score, entry.clip, _phase(entry)
         else:
             score, clip, phase = 0.0, -1, -1.0
-        messages.append(_message(rank_address(rank.stream, i, "score"), (score, "f")))
-        messages.append(_message(rank_address(rank.stream, i, "clip"), _int_arg(clip)))
-        messages.append(_message(rank_address(rank.stream, i, "phase"), (phase, "f")))
+        messages.append(build_message(rank_address(rank.stream, i, "score"), (score, "f")))
+        messages.append(build_message(rank_address(rank.stream, i, "clip"), int_arg(clip)))
+        messages.append(build_message(rank_address(rank.stream, i, "phase"), (phase, "f")))
     for i, entry in enumerate(rank.results[:n]):
-        messages.append(_message(ADDR_MATCH, (rank.stream, "s"), (i, "i"), (entry.name, "s"),
+        messages.append(build_message(ADDR_MATCH, (rank.stream, "s"), (i, "i"), (entry.name, "s"),
                                  (entry.label or "", "s"), (entry.score, "f"), (entry.start_s, "f"),
                                  (entry.end_s, "f")))
-    return _bundle(messages)
+    return build_bundle(messages)
 
 
 def event_message(event: Event) -> bytes:
@@ -512,7 +363,7 @@ def event_message(event: Event) -> bytes:
     (a sender clock near 1.7e9 s keeps only ~2 minutes); use the ZeroMQ event for
     exact times.
     """
-    return _message(ADDR_EVENT, (event.stream, "s"), (event.kind, "s"), _int_arg(event.event_id),
+    return build_message(ADDR_EVENT, (event.stream, "s"), (event.kind, "s"), int_arg(event.event_id),
                     (event.name, "s"), (event.label or "", "s"), (event.score, "f"), (event.t, "f")).dgram
 
 
@@ -521,9 +372,9 @@ def _frame_parts(frame: Frame) -> tuple[osc_message.OscMessage, list[osc_message
         raise InvalidFrame(f"frame for stream {frame.stream!r} references skeleton {frame.skeleton!r}; "
                            "OSC frames must carry joint names", reason="bad_joints")
     # t as double: a sender clock near 1.7e9 s would keep only ~2 minutes' precision in float32.
-    header = _message(ADDR_FRAME, (frame.stream, "s"), _int_arg(frame.seq), (frame.t, "d"),
+    header = build_message(ADDR_FRAME, (frame.stream, "s"), int_arg(frame.seq), (frame.t, "d"),
                       (frame.units, "s"), (frame.up or "", "s"))
-    joints = [_message(ADDR_JOINT, (name, "s"), (float(x), "f"), (float(y), "f"), (float(z), "f"))
+    joints = [build_message(ADDR_JOINT, (name, "s"), (float(x), "f"), (float(y), "f"), (float(z), "f"))
               for name, (x, y, z) in zip(frame.joints, frame.positions.tolist())]
     return header, joints
 
@@ -535,11 +386,11 @@ def frame_bundle(frame: Frame) -> bytes:
     (name s, x f, y f, z f). Frames referencing a skeleton raise ``InvalidFrame``.
     """
     header, joints = _frame_parts(frame)
-    return _bundle([header, *joints])
+    return build_bundle([header, *joints])
 
 
 def frame_messages(frame: Frame) -> list[bytes]:
     """The plain form of ``frame``: datagrams ``/mw/frame``, ``/mw/joint`` x n, ``/mw/commit``."""
     header, joints = _frame_parts(frame)
-    commit = _message(ADDR_COMMIT, (frame.stream, "s"))
+    commit = build_message(ADDR_COMMIT, (frame.stream, "s"))
     return [header.dgram, *(j.dgram for j in joints), commit.dgram]

@@ -187,15 +187,8 @@ def map_joints(
     """
     names = [str(n) for n in names]
     exact, suffix = _name_index(names)
-    best: tuple[tuple[int, int], str, list[int | None]] | None = None
-    for scheme, table in SCHEMES.items():
-        found = [exact.get(w.lower(), suffix.get(w.lower())) for w in table]
-        score = (sum(j is not None for j in found), sum(w.lower() in exact for w in table))
-        if best is None or score > best[0]:
-            best = (score, scheme, found)
-    assert best is not None  # SCHEMES is not empty
-    _, scheme, found = best
-
+    best_scheme, found = _best_scheme(exact, suffix)
+    scheme = best_scheme
     if overrides:
         for canonical, source in overrides.items():
             if canonical not in CANONICAL_JOINTS:
@@ -203,18 +196,8 @@ def map_joints(
                                f"expected one of {', '.join(CANONICAL_JOINTS)}", path=path)
             found[CANONICAL_JOINTS.index(canonical)] = _find_override(names, exact, canonical, source, path)
         scheme = "overrides" if len(overrides) == len(CANONICAL_JOINTS) else f"{scheme}+overrides"
-
-    missing = tuple(c for c, j in zip(CANONICAL_JOINTS, found) if j is None)
-    if missing:
-        wanted = ", ".join(f"{c}={w}" for c, w, j in zip(CANONICAL_JOINTS, SCHEMES[best[1]], found) if j is None)
-        shown = ", ".join(names[:12]) + (", ..." if len(names) > 12 else "")
-        raise RigError(
-            f"no joint naming scheme covers all {len(CANONICAL_JOINTS)} canonical joints; the closest, "
-            f"{best[1]!r}, lacks {', '.join(missing)} (looked for {wanted}) among {len(names)} joints "
-            f"({shown}); pass overrides={{canonical: source joint}}",
-            missing=missing,
-            path=path,
-        )
+    if any(j is None for j in found):
+        raise _missing_error(names, best_scheme, found, path)
     indices = np.asarray(found, dtype=np.int32)
     if np.unique(indices).size != indices.size:
         j = next(int(j) for j in indices if np.count_nonzero(indices == j) > 1)
@@ -222,6 +205,31 @@ def map_joints(
         raise RigError(f"canonical joints {', '.join(both)} all map to source joint {names[j]!r}", path=path)
     indices.flags.writeable = False
     return RigMapping(scheme=scheme, indices=indices, joint_names=tuple(names[j] for j in indices))
+
+
+def _best_scheme(exact: dict[str, int], suffix: dict[str, int]) -> tuple[str, list[int | None]]:
+    """The scheme finding the most canonical joints (exact hits, then table order, break ties)."""
+    best: tuple[tuple[int, int], str, list[int | None]] | None = None
+    for scheme, table in SCHEMES.items():
+        found = [exact.get(w.lower(), suffix.get(w.lower())) for w in table]
+        score = (sum(j is not None for j in found), sum(w.lower() in exact for w in table))
+        if best is None or score > best[0]:
+            best = (score, scheme, found)
+    assert best is not None  # SCHEMES is not empty
+    return best[1], best[2]
+
+
+def _missing_error(names: list[str], scheme: str, found: list[int | None], path: str | None) -> RigError:
+    missing = tuple(c for c, j in zip(CANONICAL_JOINTS, found) if j is None)
+    wanted = ", ".join(f"{c}={w}" for c, w, j in zip(CANONICAL_JOINTS, SCHEMES[scheme], found) if j is None)
+    shown = ", ".join(names[:12]) + (", ..." if len(names) > 12 else "")
+    return RigError(
+        f"no joint naming scheme covers all {len(CANONICAL_JOINTS)} canonical joints; the closest, "
+        f"{scheme!r}, lacks {', '.join(missing)} (looked for {wanted}) among {len(names)} joints "
+        f"({shown}); pass overrides={{canonical: source joint}}",
+        missing=missing,
+        path=path,
+    )
 
 
 def _find_override(names: list[str], exact: dict[str, int], canonical: str, source: str, path: str | None) -> int:
@@ -308,7 +316,7 @@ def _to_y_up(positions: NDArray[np.floating], up: str) -> NDArray[np.floating]:
     return out
 
 
-def _canonical_take(indices: NDArray[np.integer], up: str) -> tuple[NDArray[np.intp], NDArray[np.float64] | None]:
+def canonical_take(indices: NDArray[np.integer], up: str) -> tuple[NDArray[np.intp], NDArray[np.float64] | None]:
     """One gather doing a joint selection and the rotation to Y-up, for a live stream's frames.
 
     For ``positions`` of shape ``(n_joints, 3)``, ``flat`` and ``signs`` returned here give

@@ -10,20 +10,13 @@ a frame is complete (the end of a bundle; or, for senders that do not bundle, a
 kinematics over the humanoid hierarchy, after converting Unity's left-handed Y-up axes to
 the project's right-handed Y-up ones. Joint names stay Unity's, which ``rigs.py``'s
 ``unity_humanoid`` scheme maps. Sockets are the caller's business; OSC framing is read by
-the bounded walker of :mod:`motionwords.protocol.osc`. The VMC addresses live here, not in
-``osc.py``: they are another protocol's, read by this module alone.
-
-Glossary (kinematics): ``p`` position, ``q`` quaternion ``(x, y, z, w)``, ``R`` its 3x3
-rotation, ``G_b`` bone ``b``'s world rotation, ``t_b`` its local position (the offset from
-its parent, which VMC sends every frame: the avatar's rest skeleton), ``M = diag(-1, 1, 1)``
-the handedness flip. World: ``G_b = G_parent R_b``, ``p_b = p_parent + G_parent t_b``; the
-parent of ``Hips`` is the root transform. A bone the sender never sent is skipped: its
-children hang from the nearest ancestor that was sent.
+the bounded walker of :mod:`motionwords.protocol.osc_codec`; the humanoid hierarchy, the
+axis conversion and the kinematics are :mod:`motionwords.protocol.vmc_humanoid`'s. The VMC
+addresses live here, not in ``osc.py``: they are another protocol's, read by this module alone.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 from collections import Counter
 from collections.abc import Hashable
@@ -33,10 +26,19 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from motionwords.protocol import osc
 from motionwords.protocol.errors import DecodeError, InvalidFrame, LimitExceeded
 from motionwords.protocol.limits import DEFAULT_LIMITS, Limits
 from motionwords.protocol.messages import Frame
+from motionwords.protocol.osc_codec import is_bundle, message_address, parse_message, split_datagram
+from motionwords.protocol.vmc_humanoid import (
+    BONE_INDEX,
+    BONE_PARENTS,
+    BONES,
+    HIPS,
+    quaternion_matrices,
+    unity_to_right_handed,
+    world_positions,
+)
 
 __all__ = [
     "VMC_PORT",
@@ -60,28 +62,6 @@ ADDR_BONE = "/VMC/Ext/Bone/Pos"
 #: time f: the performer's clock, seconds.
 ADDR_TIME = "/VMC/Ext/T"
 
-#: Unity HumanBodyBones -> parent bone (None for Hips), parents listed before children.
-BONE_PARENTS: dict[str, str | None] = {
-    "Hips": None,
-    "LeftUpperLeg": "Hips", "RightUpperLeg": "Hips",
-    "LeftLowerLeg": "LeftUpperLeg", "RightLowerLeg": "RightUpperLeg",
-    "LeftFoot": "LeftLowerLeg", "RightFoot": "RightLowerLeg",
-    "LeftToes": "LeftFoot", "RightToes": "RightFoot",
-    "Spine": "Hips", "Chest": "Spine", "UpperChest": "Chest",
-    "Neck": "UpperChest", "Head": "Neck",
-    "LeftEye": "Head", "RightEye": "Head", "Jaw": "Head",
-    "LeftShoulder": "UpperChest", "RightShoulder": "UpperChest",
-    "LeftUpperArm": "LeftShoulder", "RightUpperArm": "RightShoulder",
-    "LeftLowerArm": "LeftUpperArm", "RightLowerArm": "RightUpperArm",
-    "LeftHand": "LeftLowerArm", "RightHand": "RightLowerArm",
-    **{f"{side}{finger}{part}": f"{side}{finger}{parent}" if parent else f"{side}Hand"
-       for side in ("Left", "Right") for finger in ("Thumb", "Index", "Middle", "Ring", "Little")
-       for part, parent in (("Proximal", ""), ("Intermediate", "Proximal"), ("Distal", "Intermediate"))},
-}
-#: Bone names in hierarchy order (the row order of a VMC frame's joints).
-BONES: tuple[str, ...] = tuple(BONE_PARENTS)
-_BONE_INDEX = {name.lower(): i for i, name in enumerate(BONES)}  # Unity names; matched ignoring case
-_HIPS = 0
 
 #: Every ``reason`` :meth:`VmcReceiver.feed` can raise with.
 REASONS = (
@@ -95,69 +75,6 @@ REASONS = (
 )
 
 _IDENTITY_Q = np.array([0.0, 0.0, 0.0, 1.0])
-
-
-def unity_to_right_handed(p: NDArray[np.floating], q: NDArray[np.floating]) -> tuple[NDArray, NDArray]:
-    """Unity's left-handed Y-up -> right-handed Y-up, by mirroring X.
-
-    Positions ``(x, y, z) -> (-x, y, z)``; quaternions ``(x, y, z, w) -> (x, -y, -z, w)``,
-    which is ``R -> M R M`` with ``M = diag(-1, 1, 1)`` (a mirror keeps the angle and
-    turns the axis into ``-M axis``). A humanoid facing +Z keeps facing +Z, its left on +X.
-
-    Parameters
-    ----------
-    p : float (..., 3)
-    q : float (..., 4), ``(x, y, z, w)``
-
-    Examples
-    --------
-    >>> p, q = unity_to_right_handed(np.array([1.0, 2.0, 3.0]), np.array([0.1, 0.2, 0.3, 0.9]))
-    >>> p.tolist(), q.tolist()
-    ([-1.0, 2.0, 3.0], [0.1, -0.2, -0.3, 0.9])
-    """
-    p = np.array(p, dtype=np.float64)
-    q = np.array(q, dtype=np.float64)
-    p[..., 0] *= -1.0
-    q[..., 1:3] *= -1.0
-    return p, q
-
-
-def quaternion_matrices(q: NDArray[np.floating]) -> NDArray[np.float64]:
-    """Rotation matrices of unit quaternions ``(x, y, z, w)``: float (..., 4) -> float64 (..., 3, 3).
-
-    >>> m = quaternion_matrices(np.array([0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)]))
-    >>> (m.round(6) + 0.0).tolist()  # + 0.0 turns -0.0 into 0.0
-    [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
-    """
-    x, y, z, w = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], -2) + 0.0
-
-
-@functools.lru_cache(maxsize=64)
-def _plan(present: tuple[bool, ...]) -> tuple[tuple[int, ...], tuple[tuple[NDArray[np.intp], NDArray[np.intp]], ...]]:
-    """For the bones a sender has sent: their indices, and FK levels (children, parents) by depth.
-
-    Each bone's parent is its nearest present ancestor; ``Hips`` (present) is level 0.
-    """
-    bones = tuple(i for i, ok in enumerate(present) if ok)
-    parent: dict[int, int] = {}
-    depth = {_HIPS: 0}
-    for i in bones[1:]:
-        up = BONE_PARENTS[BONES[i]]
-        while up is not None and not present[_BONE_INDEX[up.lower()]]:
-            up = BONE_PARENTS[up]
-        assert up is not None  # Hips is present (checked by the caller) and every chain ends there
-        parent[i] = _BONE_INDEX[up.lower()]
-        depth[i] = depth[parent[i]] + 1
-    levels = []
-    for d in range(1, max(depth.values()) + 1):
-        members = [i for i in bones if depth[i] == d]
-        levels.append((np.array(members, dtype=np.intp), np.array([parent[i] for i in members], dtype=np.intp)))
-    return bones, tuple(levels)
 
 
 @dataclass(slots=True)
@@ -249,33 +166,12 @@ class VmcReceiver:
             that does not parse changes no state; one that completes a frame without
             ``Hips`` (``vmc_incomplete``) keeps its transforms.
         """
-        elements = osc.split_datagram(datagram, self.limits)
-        bundle = osc.is_bundle(datagram)
-        bones: list[int] = []
-        rows: list[list[Any]] = []
-        times: list[float] = []
-        for element in elements:
-            address = osc.message_address(element)
-            if address == ADDR_BONE:
-                args = osc.parse_message(element)[1]
-                bone = self._bone(args)
-                if bone is not None:
-                    bones.append(bone)
-                    rows.append(args[1:])
-            elif address == ADDR_ROOT:
-                args = osc.parse_message(element)[1]
-                self._root(args)
-                bones.append(-1)
-                rows.append(args[1:8])
-            elif address == ADDR_TIME:
-                times.append(self._time(osc.parse_message(element)[1]))
-            else:
-                self.counts["ignored_messages"] += 1
+        bones, rows, times = self._read(split_datagram(datagram, self.limits))
         if not bones and not times:
             return []
         transforms = _transforms(bones, rows)
         sender = self._sender(source, received_s)
-        if bundle:
+        if is_bundle(datagram):
             self._apply(sender, transforms)
             if times:
                 sender.t = times[-1]
@@ -283,7 +179,7 @@ class VmcReceiver:
         # A single message: at most one transform or one time.
         frames = []
         if bones:
-            if bones[0] == _HIPS and sender.pending_hips:
+            if bones[0] == HIPS and sender.pending_hips:
                 frames.append(self._emit(sender, received_s))
             self._apply(sender, transforms)
         else:
@@ -293,6 +189,30 @@ class VmcReceiver:
         return frames
 
     # -- parsing (types here; values, as one array, in _transforms) -------------------
+    def _read(self, elements: list[bytes]) -> tuple[list[int], list[list[Any]], list[float]]:
+        """The transforms (bone index, -1 for the root; p and q args) and times of one datagram."""
+        bones: list[int] = []
+        rows: list[list[Any]] = []
+        times: list[float] = []
+        for element in elements:
+            address = message_address(element)
+            if address == ADDR_BONE:
+                args = parse_message(element)[1]
+                bone = self._bone(args)
+                if bone is not None:
+                    bones.append(bone)
+                    rows.append(args[1:])
+            elif address == ADDR_ROOT:
+                args = parse_message(element)[1]
+                self._root(args)
+                bones.append(-1)
+                rows.append(args[1:8])
+            elif address == ADDR_TIME:
+                times.append(self._time(parse_message(element)[1]))
+            else:
+                self.counts["ignored_messages"] += 1
+        return bones, rows, times
+
     @staticmethod
     def _check_numbers(address: str, args: list[Any], first: int, n: int) -> None:
         values = args[first:first + n]
@@ -306,7 +226,7 @@ class VmcReceiver:
             raise DecodeError(f"{ADDR_BONE} takes (bone s, px py pz, qx qy qz qw), got {args!r:.100}",
                               reason="vmc_args")
         self._check_numbers(ADDR_BONE, args, 1, 7)
-        bone = _BONE_INDEX.get(args[0].lower())
+        bone = BONE_INDEX.get(args[0].lower())
         if bone is None:
             self.counts["unknown_bones"] += 1
         return bone
@@ -364,16 +284,16 @@ class VmcReceiver:
         sender.local_p[index] = tr.p[rows]
         sender.local_q[index] = tr.q[rows]
         sender.present[index] = True
-        sender.pending_hips |= _HIPS in index
+        sender.pending_hips |= HIPS in index
         sender.pending = True
 
     def _emit(self, sender: _Sender, received_s: float) -> Frame:
         sender.pending = sender.pending_hips = False
-        if not sender.present[_HIPS]:
+        if not sender.present[HIPS]:
             raise InvalidFrame(f"VMC stream {sender.stream!r}: a frame is due but {ADDR_BONE} 'Hips', the root "
                                "of the humanoid hierarchy, was never sent", reason="vmc_incomplete")
-        bones, levels = _plan(tuple(sender.present.tolist()))
-        positions = _world_positions(sender, levels)[list(bones)]
+        bones, positions = world_positions(sender.root_p, sender.root_q, sender.local_p, sender.local_q,
+                                           tuple(sender.present.tolist()))
         t = sender.t if sender.t is not None else received_s - sender.first_received_s
         frame = Frame(stream=sender.stream, seq=sender.seq, t=t, positions=positions,
                       joints=tuple(BONES[i] for i in bones), units="m", up="y")
@@ -400,20 +320,6 @@ def _transforms(bones: list[int], rows: list[list[Any]]) -> _Transforms:
 
 def _name(bone: int) -> str:
     return "root" if bone < 0 else BONES[bone]
-
-
-def _world_positions(sender: _Sender, levels: tuple[tuple[NDArray[np.intp], NDArray[np.intp]], ...]) -> NDArray:
-    """World position of every bone (rows of absent bones are left at 0), one step per depth."""
-    local_r = quaternion_matrices(sender.local_q)
-    world_r = np.zeros_like(local_r)
-    world_p = np.zeros_like(sender.local_p)
-    root_r = quaternion_matrices(sender.root_q)
-    world_r[_HIPS] = root_r @ local_r[_HIPS]
-    world_p[_HIPS] = sender.root_p + root_r @ sender.local_p[_HIPS]
-    for children, parents in levels:
-        world_p[children] = world_p[parents] + np.einsum("nij,nj->ni", world_r[parents], sender.local_p[children])
-        world_r[children] = world_r[parents] @ local_r[children]
-    return world_p
 
 
 def _stream_name(source: Hashable) -> str:

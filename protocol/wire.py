@@ -1,8 +1,9 @@
 """Messages <-> ZeroMQ multipart bytes: ``encode``, ``decode`` and the refusal reasons.
 
 This module owns the byte layout of the ZeroMQ channels (topics and msgpack payload
-maps) and the order in which untrusted input is checked; the message classes and
-their field rules are in ``messages``, the bounds in ``limits``, OSC in ``osc``.
+maps) and the order in which untrusted input is checked; the capped unpacker and the
+map -> message builders are in ``wire_maps``, the message classes and their field rules
+in ``messages``, the bounds in ``limits``, OSC in ``osc``.
 Sockets are not opened here.
 
 Wire format, protocol 1.x, as the ordered list of ZeroMQ frames::
@@ -47,20 +48,15 @@ documented on the dataclasses and in ``SPEC.md``.
 
 from __future__ import annotations
 
-import functools
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import msgpack
-import numpy as np
-from numpy.typing import NDArray
 
-from motionwords.protocol.errors import DecodeError, InvalidFrame, LimitExceeded, UnsupportedVersion
-from motionwords.protocol.fields import check_len
+from motionwords.protocol.errors import DecodeError, LimitExceeded, UnsupportedVersion
 from motionwords.protocol.limits import DEFAULT_LIMITS, Limits
 from motionwords.protocol.messages import (
-    N_CANONICAL_JOINTS,
     PROTOCOL_VERSION,
     ControlReply,
     ControlRequest,
@@ -72,6 +68,8 @@ from motionwords.protocol.messages import (
     Skeleton,
     Status,
 )
+from motionwords.protocol.names import check_len
+from motionwords.protocol.wire_maps import BUILDERS, POS_DTYPE, frame_from_map, unpack_payload
 
 __all__ = [
     "FRAME_TOPIC_PREFIX",
@@ -95,6 +93,7 @@ EVENT_TOPIC_PREFIX = b"event/"
 STATUS_TOPIC = b"status"
 #: Protocol 1.1: a stream's canonical pose at the analysis rate (``Skeleton``).
 SKELETON_TOPIC_PREFIX = b"skeleton/"
+_FRAME_PREFIX_LEN = len(FRAME_TOPIC_PREFIX)
 
 #: Every ``reason`` ``decode`` can put on a ProtocolError, roughly in the order checks run.
 #: The daemon can create its drop counters from this (plus ``osc.REASONS``).
@@ -117,14 +116,6 @@ REASONS = (
 
 _MAJOR = int(PROTOCOL_VERSION.split(".")[0])
 _VERSION_RE = re.compile(r"(0|[1-9][0-9]{0,5})\.(0|[1-9][0-9]{0,5})", re.ASCII)
-_POS_DTYPE = np.dtype("<f4")
-_BYTES_PER_JOINT = 3 * _POS_DTYPE.itemsize
-# The unpacker's per-container caps are a memory guard, not the rule: they sit a
-# factor above the field limits so that a frame a little over max_joints is
-# refused as "too_many_joints" by the schema check, which names the problem.
-_UNPACK_HEADROOM = 4
-_UTF8_MAX_BYTES = 4  # name limits count characters, msgpack counts bytes
-_MAX_FRAME_MAP_KEYS = 64  # 9 defined keys, room for future minors' extras
 _TOPIC_KINDS = ((FRAME_TOPIC_PREFIX, "frame"), (RANK_TOPIC_PREFIX, "rank"), (EVENT_TOPIC_PREFIX, "event"),
                 (SKELETON_TOPIC_PREFIX, "skeleton"))
 _CHANNEL_OF_TYPE = {
@@ -175,7 +166,7 @@ def to_map(msg: Message) -> dict[str, Any]:
             head["joints"] = list(msg.joints)
         else:
             head["skeleton"] = msg.skeleton
-        head.update(pos=msg.positions.astype(_POS_DTYPE, copy=False).tobytes(),
+        head.update(pos=msg.positions.astype(POS_DTYPE, copy=False).tobytes(),
                     units=msg.units, up=msg.up)
     elif isinstance(msg, Rank):
         head.update(type="rank", stream=msg.stream, seq=msg.seq, t=msg.t, latency_ms=msg.latency_ms,
@@ -189,7 +180,7 @@ def to_map(msg: Message) -> dict[str, Any]:
                     index_path=msg.index_path, n_clips=msg.n_clips)
     elif isinstance(msg, Skeleton):
         head.update(type="skeleton", stream=msg.stream, seq=msg.seq, t=msg.t,
-                    pos=msg.positions.astype(_POS_DTYPE, copy=False).tobytes(), body_size=msg.body_size)
+                    pos=msg.positions.astype(POS_DTYPE, copy=False).tobytes(), body_size=msg.body_size)
     elif isinstance(msg, ControlRequest):
         head.update(type="request", cmd=msg.cmd, args=msg.args, id=msg.id)
     elif isinstance(msg, ControlReply):
@@ -273,6 +264,22 @@ def decode_frame(frames: Sequence[bytes], limits: Limits = DEFAULT_LIMITS) -> Fr
     Another part count is ``bad_parts``; a message of another type (by its topic, or by
     its payload's ``type``) is ``wrong_message_type``.
     """
+    if len(frames) == 2:
+        # The hot path, straight: the checks of _decode in the same order, for the common shape
+        # (bytes parts, a frame topic). A message it cannot vouch for continues down the
+        # general path from the same point, so refusals (reason and text) are the same.
+        topic, payload = frames
+        if (type(topic) is bytes and type(payload) is bytes and topic.startswith(FRAME_TOPIC_PREFIX)
+                and len(topic) + len(payload) <= limits.max_message_bytes):
+            try:
+                topic_stream = topic[_FRAME_PREFIX_LEN:].decode("utf-8")
+            except UnicodeDecodeError:
+                return _decode(frames, limits, expect="frame")  # type: ignore[return-value]
+            obj = unpack_payload(payload, limits, True)
+            frame = frame_from_map(obj, topic_stream, limits)
+            if frame is not None:
+                return frame
+            return _decode_map(obj, frames, "frame", topic_stream, limits, "frame")  # type: ignore[return-value]
     return _decode(frames, limits, expect="frame")  # type: ignore[return-value]
 
 
@@ -312,7 +319,13 @@ def _decode(frames: Sequence[bytes], limits: Limits, expect: str | None) -> Mess
     if expect == "frame" and channel != "frame":
         raise DecodeError(f"the frames socket takes frame messages; got the {channel} topic "
                           f"{_show(bytes(frames[0]))}", reason="wrong_message_type")
-    obj = _unpack(frames[-1], _unpack_options(limits, channel == "frame"))
+    obj = unpack_payload(frames[-1], limits, channel == "frame")
+    return _decode_map(obj, frames, channel, topic_stream, limits, expect)
+
+
+def _decode_map(obj: Any, frames: Sequence[bytes], channel: str, topic_stream: str | None, limits: Limits,
+                expect: str | None) -> Message:
+    """:func:`_decode` from the unpacked payload on: the map, its type against the channel, the fields."""
     if type(obj) is not dict:
         raise DecodeError(f"payload must be a msgpack map, got {type(obj).__name__}", reason="bad_schema")
     if None in obj.values():
@@ -334,7 +347,7 @@ def _decode(frames: Sequence[bytes], limits: Limits, expect: str | None) -> Mess
             raise DecodeError(f"topic names stream {topic_stream!r:.60} but the payload says {stream!r:.60}",
                               reason="bad_topic")
         check_len(stream, "stream id", limits.max_stream_id_len, "max_stream_id_len")
-    return _BUILDERS[mtype](obj, limits)
+    return BUILDERS[mtype](obj, limits)
 
 
 def _show(data: bytes) -> str:
@@ -370,41 +383,6 @@ def _parse_topic(topic: bytes) -> tuple[str, str | None]:
                       "event/<stream>, skeleton/<stream> or status", reason="bad_topic")
 
 
-@functools.lru_cache(maxsize=16)
-def _unpack_options(limits: Limits, frame_channel: bool) -> dict[str, int]:
-    if not frame_channel:
-        # Results and control: bounded by the message size alone (control replies
-        # can list thousands of clips).
-        n = limits.max_message_bytes
-        return {"max_str_len": n, "max_bin_len": n, "max_array_len": n, "max_map_len": n}
-    longest_name = max(limits.max_name_len, limits.max_stream_id_len)
-    return {
-        "max_str_len": _UTF8_MAX_BYTES * longest_name * _UNPACK_HEADROOM,
-        "max_bin_len": _BYTES_PER_JOINT * limits.max_joints * _UNPACK_HEADROOM,
-        "max_array_len": limits.max_joints * _UNPACK_HEADROOM,
-        "max_map_len": _MAX_FRAME_MAP_KEYS,
-    }
-
-
-def _unpack(payload: bytes, options: dict[str, int]) -> Any:
-    # The one call into msgpack on untrusted bytes. It raises ValueError and its
-    # subclasses (ExtraData, FormatError, StackError, UnicodeDecodeError, plain
-    # ValueError for truncation, bad map keys, bad timestamps and exceeded caps),
-    # and TypeError for unhashable keys; UnpackException covers the rest of its tree.
-    try:
-        return msgpack.unpackb(payload, raw=False, strict_map_key=True, **options)
-    except ValueError as exc:
-        # msgpack states an exceeded cap only in the text: "5 exceeds max_str_len(4)".
-        if type(exc) is ValueError and "exceeds max_" in str(exc):
-            raise LimitExceeded(f"payload refused by the unpacker caps {options}: {exc}",
-                                reason="too_large") from exc
-        raise DecodeError(f"payload is not valid msgpack ({type(exc).__name__}: {exc})",
-                          reason="not_msgpack") from exc
-    except (TypeError, msgpack.UnpackException) as exc:
-        raise DecodeError(f"payload is not valid msgpack ({type(exc).__name__}: {exc})",
-                          reason="not_msgpack") from exc
-
-
 def _check_version(v: Any) -> None:
     if type(v) is str and v == PROTOCOL_VERSION:  # nearly every message: skip the regex
         return
@@ -415,122 +393,3 @@ def _check_version(v: Any) -> None:
     if int(match[1]) != _MAJOR:
         raise UnsupportedVersion(f"message is protocol {v}; this build speaks {_MAJOR}.x "
                                  f"({PROTOCOL_VERSION})", reason="bad_version")
-
-
-def _get(m: dict[str, Any], key: str, owner: str) -> Any:
-    try:
-        return m[key]
-    except KeyError:
-        raise DecodeError(f"{owner} message has no {key!r} field (required)", reason="bad_schema") from None
-
-
-def _frame(m: dict[str, Any], limits: Limits) -> Frame:
-    # The order of these checks is SPEC 7.1 step 7: presence, counts and sizes, fields, names.
-    stream, seq, t, pos = _get(m, "stream", "frame"), _get(m, "seq", "frame"), _get(m, "t", "frame"), \
-        _get(m, "pos", "frame")
-    joints, skeleton = m.get("joints"), m.get("skeleton")
-    if joints is not None:
-        if not isinstance(joints, list):
-            raise DecodeError(f"frame 'joints' must be an array of str, got {type(joints).__name__}",
-                              reason="bad_schema")
-        if len(joints) > limits.max_joints:
-            raise LimitExceeded(f"frame for stream {stream!r:.60} names {len(joints)} joints; the limit "
-                                f"is max_joints={limits.max_joints}", reason="too_many_joints")
-    check_len(skeleton, "skeleton id", limits.max_name_len, "max_name_len")
-    positions = _positions(pos, limits, stream)
-    frame = Frame(stream=stream, seq=seq, t=t, positions=positions,
-                  joints=None if joints is None else tuple(joints), skeleton=skeleton, units=m.get("units", "m"),
-                  up=m.get("up"))
-    # After construction the names are known to be str; the unpacker caps bound their size.
-    if frame.joints is not None and _longest_name(frame.joints) > limits.max_name_len:
-        check_len(max(frame.joints, key=len), "joint name", limits.max_name_len, "max_name_len")
-    return frame
-
-
-# A stream sends the same names with every frame (Frame's own name check is cached the same way).
-@functools.lru_cache(maxsize=256)
-def _longest_name(joints: tuple[str, ...]) -> int:
-    return max(map(len, joints))
-
-
-def _positions(pos: Any, limits: Limits, stream: Any) -> NDArray[np.floating]:
-    """``pos`` as an (n_joints, 3) array; Frame then checks dtype, shape and finiteness."""
-    if isinstance(pos, bytes):
-        if len(pos) % _BYTES_PER_JOINT:
-            raise InvalidFrame(f"frame for stream {stream!r:.60}: pos holds {len(pos)} bytes; it must be "
-                               f"{_BYTES_PER_JOINT} per joint (x, y, z little-endian float32)",
-                               reason="bad_shape")
-        n_joints = len(pos) // _BYTES_PER_JOINT
-        if n_joints > limits.max_joints:
-            raise LimitExceeded(f"frame for stream {stream!r:.60} carries {n_joints} joints; the limit "
-                                f"is max_joints={limits.max_joints}", reason="too_many_joints")
-        return np.frombuffer(pos, dtype=_POS_DTYPE).reshape(n_joints, 3)
-    if isinstance(pos, list):
-        # The convenience form for hand-written senders; per-row checks are fine off the hot path.
-        if len(pos) > limits.max_joints:
-            raise LimitExceeded(f"frame for stream {stream!r:.60} carries {len(pos)} joints; the limit "
-                                f"is max_joints={limits.max_joints}", reason="too_many_joints")
-        for i, row in enumerate(pos):
-            if not isinstance(row, list) or len(row) != 3:
-                raise InvalidFrame(f"frame for stream {stream!r:.60}: pos[{i}] must be [x, y, z], got "
-                                   f"{row!r:.60}", reason="bad_shape")
-            if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in row):
-                raise DecodeError(f"frame for stream {stream!r:.60}: pos[{i}] must hold numbers, got "
-                                  f"{row!r:.60}", reason="bad_schema")
-        return np.array(pos, dtype=np.float64).reshape(len(pos), 3)
-    raise DecodeError(f"frame 'pos' must be bin (float32 LE) or an array of [x, y, z], got "
-                      f"{type(pos).__name__}", reason="bad_schema")
-
-
-def _rank(m: dict[str, Any], limits: Limits) -> Rank:
-    results = _get(m, "results", "rank")
-    if not isinstance(results, list):
-        raise DecodeError(f"rank 'results' must be an array of maps, got {type(results).__name__}",
-                          reason="bad_schema")
-    entries = []
-    for e in results:
-        if type(e) is not dict:
-            raise DecodeError(f"rank result must be a map, got {type(e).__name__}", reason="bad_schema")
-        entries.append(RankEntry(
-            clip=_get(e, "clip", "rank result"), name=_get(e, "name", "rank result"), label=e.get("label"),
-            score=_get(e, "score", "rank result"), start_s=_get(e, "start_s", "rank result"),
-            end_s=_get(e, "end_s", "rank result"), clip_duration_s=e.get("clip_duration_s")))
-    return Rank(stream=_get(m, "stream", "rank"), seq=_get(m, "seq", "rank"), t=_get(m, "t", "rank"),
-                latency_ms=_get(m, "latency_ms", "rank"), results=tuple(entries),
-                window_s=_get(m, "window_s", "rank"))
-
-
-def _event(m: dict[str, Any], limits: Limits) -> Event:
-    return Event(stream=_get(m, "stream", "event"), kind=_get(m, "kind", "event"), event_id=_get(m, "event_id", "event"),
-                 clip=_get(m, "clip", "event"), name=_get(m, "name", "event"), label=m.get("label"),
-                 score=_get(m, "score", "event"), t=_get(m, "t", "event"), duration_s=m.get("duration_s"))
-
-
-def _status(m: dict[str, Any], limits: Limits) -> Status:
-    return Status(**{name: _get(m, name, "status") for name in Status.__dataclass_fields__})
-
-
-def _request(m: dict[str, Any], limits: Limits) -> ControlRequest:
-    return ControlRequest(cmd=_get(m, "cmd", "request"), args=m.get("args", {}), id=m.get("id"))
-
-
-def _reply(m: dict[str, Any], limits: Limits) -> ControlReply:
-    return ControlReply(ok=_get(m, "ok", "reply"), result=m.get("result"), error=m.get("error"),
-                        id=m.get("id"), reason=m.get("reason"))
-
-
-def _skeleton(m: dict[str, Any], limits: Limits) -> Skeleton:
-    pos = _get(m, "pos", "skeleton")
-    if not isinstance(pos, bytes):
-        raise DecodeError(f"skeleton 'pos' must be bin (float32 LE), got {type(pos).__name__}", reason="bad_schema")
-    if len(pos) != N_CANONICAL_JOINTS * _BYTES_PER_JOINT:
-        raise InvalidFrame(f"skeleton 'pos' holds {len(pos)} bytes; it must be {N_CANONICAL_JOINTS * _BYTES_PER_JOINT} "
-                           f"({N_CANONICAL_JOINTS} canonical joints x 3 little-endian float32)", reason="bad_shape")
-    return Skeleton(stream=_get(m, "stream", "skeleton"), seq=_get(m, "seq", "skeleton"),
-                    t=_get(m, "t", "skeleton"), positions=np.frombuffer(pos, dtype=_POS_DTYPE).reshape(-1, 3),
-                    body_size=m.get("body_size"))
-
-
-_BUILDERS: dict[str, Callable[[dict[str, Any], Limits], Message]] = {
-    "frame": _frame, "rank": _rank, "event": _event, "status": _status, "skeleton": _skeleton,
-    "request": _request, "reply": _reply}

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["DocumentTable", "make_documents"]
+__all__ = ["DocumentTable", "make_documents", "check_positive"]
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -79,29 +79,19 @@ def make_documents(
     >>> table.doc_clip.tolist(), table.doc_start.tolist(), table.doc_end.tolist()
     ([0, 1, 0, 0, 0, 0], [0, 0, 0, 3, 6, 7], [11, 3, 4, 7, 10, 11])
     """
-    lengths = np.asarray(clip_lengths)
-    if lengths.ndim != 1 or lengths.dtype.kind not in "iu" or lengths.shape[0] < 1:
-        raise ValueError(
-            f"clip_lengths must be a non-empty sequence of ints; got {lengths.dtype} {lengths.shape}"
-        )
-    if (lengths < 1).any():
-        bad = int(np.flatnonzero(lengths < 1)[0])
-        raise ValueError(f"clip_lengths[{bad}] = {lengths[bad]}; every clip needs at least one frame")
-    _check_positive("rate_hz", rate_hz)
-    lengths = lengths.astype(np.int64)
+    lengths = _checked_lengths(clip_lengths)
+    check_positive("rate_hz", rate_hz)
     n_clips = lengths.shape[0]
     clip = [np.arange(n_clips)]
     start = [np.zeros(n_clips, dtype=np.int64)]
     end = [lengths]
     if segment_window_s is not None:
-        _check_positive("segment_window_s", segment_window_s)
-        _check_positive("segment_hop_s", segment_hop_s)
+        check_positive("segment_window_s", segment_window_s)
+        check_positive("segment_hop_s", segment_hop_s)
         window = max(1, round(segment_window_s * rate_hz))
         hop = max(1, round(segment_hop_s * rate_hz))
         for c in np.flatnonzero(lengths > window):
-            starts = np.arange(0, lengths[c] - window + 1, hop)
-            if starts[-1] + window < lengths[c]:
-                starts = np.append(starts, lengths[c] - window)
+            starts = _segment_starts(int(lengths[c]), window, hop)
             clip.append(np.full(starts.shape[0], c))
             start.append(starts)
             end.append(starts + window)
@@ -115,7 +105,28 @@ def make_documents(
     return table
 
 
-def _check_positive(name: str, value: object) -> None:
+def _checked_lengths(clip_lengths: Sequence[int]) -> NDArray[np.int64]:
+    """The clip lengths as int64 (n_clips,), each >= 1 (ValueError otherwise)."""
+    lengths = np.asarray(clip_lengths)
+    if lengths.ndim != 1 or lengths.dtype.kind not in "iu" or lengths.shape[0] < 1:
+        raise ValueError(
+            f"clip_lengths must be a non-empty sequence of ints; got {lengths.dtype} {lengths.shape}"
+        )
+    if (lengths < 1).any():
+        bad = int(np.flatnonzero(lengths < 1)[0])
+        raise ValueError(f"clip_lengths[{bad}] = {lengths[bad]}; every clip needs at least one frame")
+    return lengths.astype(np.int64)
+
+
+def _segment_starts(length: int, window: int, hop: int) -> NDArray[np.int64]:
+    """First frames of a clip's segments: every ``hop`` frames, plus one flush with the end."""
+    starts = np.arange(0, length - window + 1, hop)
+    if starts[-1] + window < length:
+        starts = np.append(starts, length - window)
+    return starts
+
+
+def check_positive(name: str, value: object) -> None:
     """Raise ValueError unless ``value`` is a finite real number > 0."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
             or not (np.isfinite(value) and value > 0):

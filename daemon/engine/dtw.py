@@ -9,7 +9,8 @@ squared Euclidean distance ``||a[i] - b[j]||^2``, summed along the cheapest mono
 ``(0, 0)`` to ``(n - 1, m - 1)`` (steps right, down, diagonal, no step penalty), and the
 result is the square root of that sum, as dtaidistance returns it. Normalising by length for
 ranking is the caller's choice (``clients/evaluate.py`` does). Scaling the features is the
-caller's job too. Nothing here is used by the live daemon.
+caller's job too. The live daemon uses only :func:`band_frames` and :func:`fast_dtw_module`
+(through ``order.py``, when ``[rerank] method = "order"``).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["dtw_distance", "dtw_matrix", "band_frames", "has_fast_dtw"]
+__all__ = ["dtw_distance", "dtw_matrix", "band_frames", "has_fast_dtw", "fast_dtw_module"]
 
 log = logging.getLogger(__name__)
 
@@ -234,6 +235,11 @@ def _note_fallback() -> None:
     if not _fallback_noted:
         _fallback_noted = True
         log.info("dtaidistance is not installed; DTW falls back to the numpy reference (slow)")
+
+
+def fast_dtw_module():  # -> module | None
+    """``dtaidistance.dtw_ndim`` (its ``distance_fast`` is the C DTW), or None without the ``dtw`` extra."""
+    return _fast_module()
 
 
 def _fast_module():  # -> module | None

@@ -51,11 +51,14 @@ __all__ = [
     "N_POSE_FEATURES",
     "N_ROOT_FEATURES",
     "ROOT_MOTION_NAMES",
+    "S_ROOT",
     "column_weights",
     "frame_times",
+    "pose_and_body",
     "pose_features",
     "relational_features",
     "resample",
+    "root_motion",
 ]
 
 
@@ -128,7 +131,7 @@ N_FEATURES: int = 2 * N_POSE_FEATURES + N_ROOT_FEATURES
 FEATURE_NAMES: tuple[str, ...] = (
     tuple(f.name for f in FEATURES) + tuple(f"d_{f.name}" for f in FEATURES) + ROOT_MOTION_NAMES
 )
-_S_ROOT = slice(2 * N_POSE_FEATURES, N_FEATURES)
+S_ROOT = slice(2 * N_POSE_FEATURES, N_FEATURES)
 N_JOINTS: int = len(CANONICAL_JOINTS)
 
 # Everything _pose_features needs is one gather of difference vectors p_A - p_B, laid
@@ -205,7 +208,7 @@ def column_weights(root_weight: float = 1.0) -> NDArray[np.float64]:
     ((41,), 1.0, 4.0)
     """
     weights = np.ones(N_FEATURES)
-    weights[_S_ROOT] = check_rate(root_weight, "root_weight")  # same rule: finite and > 0
+    weights[S_ROOT] = check_rate(root_weight, "root_weight")  # same rule: finite and > 0
     return weights
 
 
@@ -273,20 +276,20 @@ def relational_features(
         On a wrong shape, non-finite values or a rate that is not finite and > 0.
     """
     rate = check_rate(rate_hz)
-    pose, body = _pose_and_body(check_positions(positions, N_JOINTS, "positions"))
+    pose, body = pose_and_body(check_positions(positions, N_JOINTS, "positions"))
     out = np.zeros((pose.shape[0], N_FEATURES), dtype=np.float32)
     out[:, :N_POSE_FEATURES] = pose
-    out[1:, N_POSE_FEATURES:_S_ROOT.start] = (pose[1:] - pose[:-1]) * rate
-    out[1:, _S_ROOT] = _root_motion(body[:-1], body[1:], rate)
+    out[1:, N_POSE_FEATURES:S_ROOT.start] = (pose[1:] - pose[:-1]) * rate
+    out[1:, S_ROOT] = root_motion(body[:-1], body[1:], rate)
     return out
 
 
 def _pose_features(pos: NDArray[np.float64]) -> NDArray[np.float64]:
     """Float64 pose features; assumes ``pos`` is valid float64 ``(n, 15, 3)``."""
-    return _pose_and_body(pos)[0]
+    return pose_and_body(pos)[0]
 
 
-def _root_motion(
+def root_motion(
     before: NDArray[np.float64], after: NDArray[np.float64], rate_hz: float | NDArray[np.float64]
 ) -> NDArray[np.float64]:
     """Root-motion columns from the body frames of consecutive grid frames, (n, 3).
@@ -294,7 +297,7 @@ def _root_motion(
     ``rate_hz``: one rate, or one per row ``(n,)`` (the live batch mixes streams).
 
     ``before``/``after`` are ``(n, 5)`` rows ``(root_x, root_z, r_x, r_z, s)`` from
-    :func:`_pose_and_body`; element-wise only, so live and offline give the same bits.
+    :func:`pose_and_body`; element-wise only, so live and offline give the same bits.
     """
     dx, dz = after[:, 0] - before[:, 0], after[:, 1] - before[:, 1]
     rx, rz, inv = after[:, 2], after[:, 3], rate_hz / after[:, 4]
@@ -307,11 +310,11 @@ def _root_motion(
     return out
 
 
-def _pose_and_body(pos: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def pose_and_body(pos: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Float64 pose features ``(n, 19)`` and body frames ``(n, 5)``; ``pos`` valid ``(n, 15, 3)``.
 
     A body frame row is ``(root_x, root_z, r_x, r_z, s)``: the root's horizontal position,
-    the unit right axis and the body size, which :func:`_root_motion` differences. Only
+    the unit right axis and the body size, which :func:`root_motion` differences. Only
     element-wise operations touch a frame's values, so a frame gives the same bits alone
     or inside a batch (the live/offline equality depends on it).
     """

@@ -4,10 +4,13 @@ Documents are whole clips and overlapping fixed-length segments of clips;
 :class:`MotionIndex` counts each document's motion words, weights them by TF-IDF,
 keeps the L2-normalised weights as postings grouped by word (CSR arrays) and scores a
 query histogram against every document by cosine similarity, touching only the
-postings of the query's words (Zhang 2008). Cutting clips into documents lives in
-``documents.py`` (:func:`~motionwords.daemon.engine.documents.make_documents`), turning
-frames into words in ``vocabulary.py``, the live sliding-window scorer in
-``scoring.py``/``window.py`` and saving an index in ``store.py``.
+postings of the query's words (Zhang 2008), then ranks clips by their best document
+(``index_ranking.py``: :class:`Ranking` arrays, :class:`Hit` records). Cutting clips into
+documents lives in ``documents.py``
+(:func:`~motionwords.daemon.engine.documents.make_documents`), counting the documents' words
+into postings and checking loaded arrays in ``index_postings.py``, turning frames into words
+in ``assign.py``, the live sliding-window scorer in ``scoring.py``/``window.py`` and saving
+an index in ``store.py``.
 
 References
 ----------
@@ -19,50 +22,32 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from motionwords.daemon.engine.documents import DocumentTable, _check_positive
+from motionwords.daemon.engine.documents import DocumentTable
+from motionwords.daemon.engine.index_postings import (
+    BM25_B,
+    BM25_K1,
+    TF_VARIANTS,
+    IndexArrays,
+    count_postings,
+    ranges,
+)
+from motionwords.daemon.engine.index_ranking import ClipRanker, Hit, Ranking
 
-__all__ = ["Hit", "MotionIndex", "IDF_VARIANTS", "TF_VARIANTS", "BM25_K1", "BM25_B"]
+__all__ = ["Hit", "Ranking", "MotionIndex", "IndexArrays", "IDF_VARIANTS", "TF_VARIANTS", "BM25_K1", "BM25_B"]
 
 log = logging.getLogger(__name__)
 
+#: Touched postings above which a query is scored word by word rather than with one
+#: gathered bincount (measured here: the gather's index arrays cost more than the loop's
+#: per-word overhead from some tens of thousands of postings on).
+_LOOP_ABOVE_POSTINGS = 32_768
+
 #: Accepted values of ``MotionIndex(idf=...)``.
 IDF_VARIANTS: tuple[str, ...] = ("log",)
-
-#: Accepted values of ``MotionIndex(tf=...)``: how a document's word counts become its term
-#: frequencies (the query always counts linearly, so the live window needs no change).
-TF_VARIANTS: tuple[str, ...] = ("linear", "sublinear", "bm25")
-
-#: BM25 saturation and length normalisation of ``tf="bm25"`` (Robertson's usual values).
-BM25_K1 = 1.2
-BM25_B = 0.75
-
-
-@dataclass(frozen=True, slots=True)
-class Hit:
-    """One clip's best-scoring document for a query.
-
-    Attributes
-    ----------
-    clip : int
-        Clip id (position in the index's clip list).
-    score : float
-        Cosine similarity in [0, 1].
-    start_s, end_s : float
-        The best document's span within the clip, seconds (end exclusive).
-    doc : int
-        The best document's id.
-    """
-
-    clip: int
-    score: float
-    start_s: float
-    end_s: float
-    doc: int
 
 
 class MotionIndex:
@@ -185,143 +170,35 @@ class MotionIndex:
             On a bad parameter, word id, or document range.
         """
         self._check_params()
-        if isinstance(n_words, bool) or not isinstance(n_words, (int, np.integer)) or n_words < 1:
-            raise ValueError(f"n_words must be an int >= 1; got {n_words!r}")
-        _check_positive("rate_hz", rate_hz)
-        words, offsets = _concat_clips(clip_words, n_words, soft=clip_weights is not None)
-        weights = None if clip_weights is None else _concat_weights(clip_weights, words.shape)
-        n_clips = offsets.shape[0] - 1
-        doc_clip = np.asarray(documents.doc_clip, dtype=np.int64)
-        doc_start = np.asarray(documents.doc_start, dtype=np.int64)
-        doc_end = np.asarray(documents.doc_end, dtype=np.int64)
-        n_docs = doc_clip.shape[0]
-        if not (doc_start.shape == doc_end.shape == (n_docs,)) or n_docs < 1:
-            raise ValueError("documents must hold equal-length, non-empty doc_clip/doc_start/doc_end")
-        if ((doc_clip < 0) | (doc_clip >= n_clips)).any():
-            raise ValueError(f"documents refer to clips outside [0, {n_clips})")
-        clip_len = np.diff(offsets)[doc_clip]
-        bad = (doc_start < 0) | (doc_end <= doc_start) | (doc_end > clip_len)
-        if bad.any():
-            d = int(np.flatnonzero(bad)[0])
-            raise ValueError(
-                f"document {d} spans frames [{doc_start[d]}, {doc_end[d]}) of clip {doc_clip[d]}, "
-                f"which has {clip_len[d]} words; a document must be a non-empty range inside its clip"
-            )
-
-        # Every (word, document) pair, counted with one sort: key = word * N + doc
-        # sorts by word then document, which is already the CSR order of postings.
-        doc_len = doc_end - doc_start
-        frame_doc = np.repeat(np.arange(n_docs), doc_len)
-        frame_pos = _ranges(offsets[doc_clip] + doc_start, doc_len)
-        if weights is None:
-            keys, counts = np.unique(words[frame_pos] * n_docs + frame_doc, return_counts=True)
-        else:
-            keys, inverse = np.unique(words[frame_pos] * n_docs + frame_doc[:, None], return_inverse=True)
-            counts = np.bincount(inverse.ravel(), weights=weights[frame_pos].ravel())
-            keys, counts = keys[counts > 0], counts[counts > 0]
-        post_word, post_doc = np.divmod(keys, n_docs)
-
-        df = np.bincount(post_word, minlength=n_words)
-        idf = np.where(df > 0, np.log(n_docs / np.maximum(df, 1)), 0.0)
-        stop = df / n_docs > self.stop_share
-        keep = ~stop[post_word] & (idf[post_word] > 0)
-        post_word, post_doc, counts = post_word[keep], post_doc[keep], counts[keep]
-        v = _term_frequency(self.tf, counts, doc_len, post_doc) * idf[post_word]
-        norm = np.sqrt(np.bincount(post_doc, weights=v * v, minlength=n_docs))
-
-        self._set_state(
-            idf=idf,
-            stop=stop,
-            indptr=np.concatenate(([0], np.cumsum(np.bincount(post_word, minlength=n_words)))),
-            docs=post_doc,
-            weights=v / norm[post_doc],
-            doc_clip=doc_clip,
-            doc_start_s=doc_start / rate_hz,
-            doc_end_s=doc_end / rate_hz,
-            n_clips=n_clips,
-            rate_hz=rate_hz,
-        )
+        self._set_state(count_postings(clip_words, n_words, documents, rate_hz, clip_weights,
+                                       self.stop_share, self.tf))
         log.debug(
             "index: %d clips, %d documents, %d words (%d stop), %d postings",
-            n_clips, n_docs, n_words, int(stop.sum()), self.docs_.shape[0],
+            self.n_clips_, self.n_docs_, self.n_words, int(self.stop_.sum()), self.docs_.shape[0],
         )
         return self
 
     @classmethod
-    def from_arrays(
-        cls,
-        *,
-        idf: ArrayLike,
-        stop: ArrayLike,
-        indptr: ArrayLike,
-        docs: ArrayLike,
-        weights: ArrayLike,
-        doc_clip: ArrayLike,
-        doc_start_s: ArrayLike,
-        doc_end_s: ArrayLike,
-        n_clips: int,
-        rate_hz: float,
-        stop_share: float = 0.5,
-        idf_variant: str = "log",
-    ) -> MotionIndex:
+    def from_arrays(cls, arrays: IndexArrays, *, stop_share: float = 0.5, idf_variant: str = "log") -> MotionIndex:
         """Rebuild a fitted index from its learned arrays (used when loading).
 
-        Arguments are the fitted attributes without the trailing underscore (see
-        the class docstring for shapes and dtypes); ``idf_variant`` is the ``idf``
-        constructor parameter. Raises ``ValueError`` when they are inconsistent:
-        lengths, ``indptr`` monotone from 0 to nnz, posting ids in ``[0, n_docs)``
-        and ascending within each word, ``doc_clip`` in ``[0, n_clips)``, finite
-        values.
+        ``arrays`` holds the fitted attributes without the trailing underscore (see the
+        class docstring for shapes and dtypes); ``idf_variant`` is the ``idf`` constructor
+        parameter. Raises ``ValueError`` when they are inconsistent
+        (:meth:`IndexArrays.checked`).
         """
         index = cls(stop_share=stop_share, idf=idf_variant)
         index._check_params()
-        idf = np.asarray(idf, dtype=np.float64)
-        stop = np.asarray(stop)
-        indptr = np.asarray(indptr)
-        docs = np.asarray(docs)
-        weights = np.asarray(weights, dtype=np.float32)
-        doc_clip = np.asarray(doc_clip)
-        doc_start_s = np.asarray(doc_start_s, dtype=np.float32)
-        doc_end_s = np.asarray(doc_end_s, dtype=np.float32)
-        n_words = idf.shape[0] if idf.ndim == 1 else -1
-        n_docs = doc_clip.shape[0] if doc_clip.ndim == 1 else -1
-        nnz = docs.shape[0] if docs.ndim == 1 else -1
-        checks = (
-            (n_words >= 1, "idf must be 1-D and non-empty"),
-            (stop.dtype == np.bool_ and stop.shape == (n_words,), f"stop must be bool ({n_words},)"),
-            (indptr.dtype.kind in "iu" and indptr.shape == (n_words + 1,),
-             f"indptr must be ints of shape ({n_words + 1},)"),
-            (docs.dtype.kind in "iu" and nnz >= 0, "docs must be a 1-D int array"),
-            (weights.shape == (nnz,), f"weights must have shape ({nnz},) like docs"),
-            (doc_clip.dtype.kind in "iu" and n_docs >= 1, "doc_clip must be a non-empty 1-D int array"),
-            (doc_start_s.shape == doc_end_s.shape == (n_docs,),
-             f"doc_start_s and doc_end_s must have shape ({n_docs},) like doc_clip"),
-        )
-        for ok, message in checks:
-            if not ok:
-                raise ValueError(message)
-        if not (isinstance(n_clips, (int, np.integer)) and n_clips >= 1):
-            raise ValueError(f"n_clips must be an int >= 1; got {n_clips!r}")
-        _check_positive("rate_hz", rate_hz)
-        if indptr[0] != 0 or indptr[-1] != nnz or (np.diff(indptr) < 0).any():
-            raise ValueError(f"indptr must rise monotonically from 0 to nnz={nnz}")
-        if nnz and (docs.min() < 0 or docs.max() >= n_docs):
-            raise ValueError(f"posting document ids must lie in [0, n_docs={n_docs})")
-        # Within a word the ids must strictly ascend; across a word boundary they may drop.
-        rises = np.diff(docs.astype(np.int64)) > 0
-        rises[indptr[1:-1][(indptr[1:-1] > 0) & (indptr[1:-1] < nnz)] - 1] = True
-        if not rises.all():
-            raise ValueError("posting document ids must strictly ascend within each word")
-        if doc_clip.min() < 0 or doc_clip.max() >= n_clips:
-            raise ValueError(f"doc_clip ids must lie in [0, n_clips={n_clips})")
-        for name, a in (("idf", idf), ("weights", weights), ("doc_start_s", doc_start_s),
-                        ("doc_end_s", doc_end_s)):
-            if not np.isfinite(a).all():
-                raise ValueError(f"{name} holds non-finite values")
-        index._set_state(idf=idf, stop=stop, indptr=indptr, docs=docs, weights=weights,
-                         doc_clip=doc_clip, doc_start_s=doc_start_s, doc_end_s=doc_end_s,
-                         n_clips=int(n_clips), rate_hz=rate_hz)
+        index._set_state(arrays.checked())
         return index
+
+    @property
+    def arrays(self) -> IndexArrays:
+        """The learned arrays (read-only views of the attributes), as :meth:`from_arrays` takes them."""
+        self._check_fitted()
+        return IndexArrays(idf=self.idf_, stop=self.stop_, indptr=self.indptr_, docs=self.docs_,
+                           weights=self.weights_, doc_clip=self.doc_clip_, doc_start_s=self.doc_start_s_,
+                           doc_end_s=self.doc_end_s_, n_clips=self.n_clips_, rate_hz=self.rate_hz_)
 
     # ------------------------------------------------------------------ scoring
 
@@ -355,13 +232,24 @@ class MotionIndex:
         if words.shape[0] == 0:
             return np.zeros(self.n_docs_)
         q = q[words]
+        q /= np.sqrt(q @ q)
         starts = self.indptr_[words]
         lengths = self.indptr_[words + 1] - starts
-        # One gather over the query words' posting slices, one weighted bincount:
-        # the cost grows with the postings touched, not with n_docs * n_words.
-        pos = _ranges(starts, lengths)
-        contrib = self.weights_[pos] * np.repeat(q / np.sqrt(q @ q), lengths)
-        scores = np.bincount(self.docs_[pos], weights=contrib, minlength=self.n_docs_)
+        # The cost grows with the postings touched, not with n_docs * n_words. Either way
+        # every document's score is summed over the query's words in ascending order
+        # (bincount adds in the order of its input), so both give the same bits.
+        if int(lengths.sum()) < _LOOP_ABOVE_POSTINGS:
+            # Small: one gather over the words' posting slices, one weighted bincount.
+            pos = ranges(starts, lengths)
+            contrib = self.weights_[pos] * np.repeat(q, lengths)
+            scores = np.bincount(self.docs_[pos], weights=contrib, minlength=self.n_docs_).astype(np.float64, copy=False)
+        else:
+            # Large: word by word into the scores (ids are distinct within a word, so the
+            # fancy += is exact), without materialising every touched position.
+            scores = np.zeros(self.n_docs_)
+            for a, b, weight in zip(starts.tolist(), (starts + lengths).tolist(), q):
+                docs = self.docs_[a:b]
+                scores[docs] += self.weights_[a:b] * weight
         # float32 weights can carry a cosine of 1 to 1 + 1e-7; keep the documented range.
         return np.minimum(scores, 1.0, out=scores)
 
@@ -405,6 +293,29 @@ class MotionIndex:
         exclude_clip: int | Sequence[int] | None = None,
     ) -> list[Hit]:
         """Rank clips from document scores (float (n_docs,)); see :meth:`query`."""
+        return self.rank(scores, top_k, exclude_clip).hits()
+
+    def rank(
+        self,
+        scores: ArrayLike,
+        top_k: int | None = 10,
+        exclude_clip: int | Sequence[int] | None = None,
+    ) -> Ranking:
+        """:meth:`hits_from_scores` as arrays (no Python object per ranked clip).
+
+        Parameters
+        ----------
+        scores : float (n_docs,)
+            Document scores, finite (:meth:`score_counts`).
+        top_k, exclude_clip
+            As :meth:`query`.
+
+        Returns
+        -------
+        Ranking
+            ``clips``, ``scores``, ``docs``, ``start_s``, ``end_s`` of the ranked clips, in the
+            order and with the values of :meth:`query`'s hits.
+        """
         self._check_fitted()
         s = np.asarray(scores, dtype=np.float64)
         if s.shape != (self.n_docs_,) or not np.isfinite(s).all():
@@ -420,28 +331,10 @@ class MotionIndex:
                 raise ValueError(
                     f"exclude_clip must be clip ids in [0, {self.n_clips_}); got {exclude_clip!r}"
                 )
-        # Documents are kept grouped by clip (ascending doc id within a group): one
-        # reduceat gives each clip's best score, and the first position reaching it in
-        # each group is the lowest document id with that score.
-        grouped = s[self._clip_order]
-        best = np.maximum.reduceat(grouped, self._clip_bounds)
-        at_best = np.flatnonzero(grouped == best[self._clip_group])
-        first = at_best[np.diff(self._clip_group[at_best], prepend=-1) != 0]
-        best_doc = np.zeros(self.n_clips_, dtype=np.int64)
-        best_doc[self._clip_ids] = self._clip_order[first]
-        clip_best = np.zeros(self.n_clips_)
-        clip_best[self._clip_ids] = best
+        clip_best = self._ranker.clip_best(s)
         if excluded is not None:
             clip_best[excluded.astype(np.int64)] = 0.0
-        candidates = np.flatnonzero(clip_best > 0)
-        # Best first, equal scores by clip id (lexsort's last key is the primary one).
-        ranked = candidates[np.lexsort((candidates, -clip_best[candidates]))][:top_k]
-        starts, ends = self.doc_start_s_[best_doc[ranked]], self.doc_end_s_[best_doc[ranked]]
-        return [
-            Hit(clip=c, score=v, start_s=a, end_s=b, doc=d)
-            for c, v, a, b, d in zip(ranked.tolist(), clip_best[ranked].tolist(), starts.tolist(),
-                                     ends.tolist(), best_doc[ranked].tolist())
-        ]
+        return self._ranker.rank(s, clip_best, None if top_k is None else int(top_k))
 
     # --------------------------------------------------------------- properties
 
@@ -450,6 +343,13 @@ class MotionIndex:
         """Vocabulary size the index was fitted with."""
         self._check_fitted()
         return int(self.idf_.shape[0])
+
+    @property
+    def nbytes(self) -> int:
+        """Memory of the fitted index: its arrays and the query caches, bytes."""
+        self._check_fitted()
+        own = sum(a.nbytes for a in vars(self).values() if isinstance(a, np.ndarray))
+        return own + self._ranker.nbytes
 
     @property
     def is_fitted(self) -> bool:
@@ -473,84 +373,23 @@ class MotionIndex:
         if not self.is_fitted:
             raise ValueError("this MotionIndex is not fitted; call fit() or MotionIndex.from_arrays()")
 
-    def _set_state(self, *, idf, stop, indptr, docs, weights, doc_clip, doc_start_s, doc_end_s,
-                   n_clips, rate_hz) -> None:
+    def _set_state(self, arrays: IndexArrays) -> None:
         # Own copies, read-only: the live scorer shares these arrays and must not be
         # able to change them, nor the caller behind our back.
         for name, value, dtype in (
-            ("idf_", idf, np.float64), ("stop_", stop, np.bool_), ("indptr_", indptr, np.int64),
-            ("docs_", docs, np.int32), ("weights_", weights, np.float32),
-            ("doc_clip_", doc_clip, np.int32), ("doc_start_s_", doc_start_s, np.float32),
-            ("doc_end_s_", doc_end_s, np.float32),
+            ("idf_", arrays.idf, np.float64), ("stop_", arrays.stop, np.bool_), ("indptr_", arrays.indptr, np.int64),
+            ("docs_", arrays.docs, np.int32), ("weights_", arrays.weights, np.float32),
+            ("doc_clip_", arrays.doc_clip, np.int32), ("doc_start_s_", arrays.doc_start_s, np.float32),
+            ("doc_end_s_", arrays.doc_end_s, np.float32),
         ):
             a = np.array(value, dtype=dtype, copy=True)
             a.flags.writeable = False
             setattr(self, name, a)
+        n_clips, rate_hz = arrays.n_clips, arrays.rate_hz
         self.n_clips_ = int(n_clips)
         self.n_docs_ = int(self.doc_clip_.shape[0])
         self.rate_hz_ = float(rate_hz)
         # Hot-path caches: the query weight of each word (0 for stop words) and the
         # documents grouped by clip for best-document-per-clip ranking.
         self._query_idf = np.where(self.stop_, 0.0, self.idf_)
-        self._clip_order = np.argsort(self.doc_clip_, kind="stable")
-        sorted_clip = self.doc_clip_[self._clip_order]
-        self._clip_bounds = np.flatnonzero(np.diff(sorted_clip, prepend=-1))
-        self._clip_ids = sorted_clip[self._clip_bounds]
-        # Group number (0 .. n_groups-1) of each grouped document.
-        self._clip_group = np.cumsum(np.diff(sorted_clip, prepend=-1) != 0) - 1
-
-
-def _term_frequency(tf: str, counts: NDArray[np.float64], doc_len: NDArray[np.int64],
-                    post_doc: NDArray[np.int64]) -> NDArray[np.float64]:
-    """Each posting's term frequency (see ``MotionIndex(tf=)``); ``doc_len`` per document."""
-    if tf == "sublinear":
-        return np.log1p(counts)
-    if tf == "bm25":
-        relative = doc_len[post_doc] / doc_len.mean()
-        return counts * (BM25_K1 + 1.0) / (counts + BM25_K1 * (1.0 - BM25_B + BM25_B * relative))
-    return counts / doc_len[post_doc]
-
-
-def _concat_clips(
-    clip_words: Sequence[ArrayLike], n_words: int, soft: bool = False
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Validate and concatenate clip word sequences; return (words, offsets (n_clips+1,)).
-
-    ``soft``: each clip is (n_frames, m) (the same ``m`` for all) and so is ``words``.
-    """
-    if len(clip_words) < 1:
-        raise ValueError("clip_words must hold at least one clip")
-    arrays = []
-    for i, seq in enumerate(clip_words):
-        a = np.asarray(seq)
-        ndim = 2 if soft else 1
-        if a.ndim != ndim or (a.dtype.kind not in "iu" and a.size) or (
-                soft and a.shape[1] != np.asarray(clip_words[0]).shape[1]):
-            what = "an (n_frames, m) int array, m alike for all clips" if soft else "a 1-D int array"
-            raise ValueError(f"clip_words[{i}] must be {what}; got {a.dtype} {a.shape}")
-        if a.size and (a.min() < 0 or a.max() >= n_words):
-            raise ValueError(f"clip_words[{i}] holds word ids outside [0, {n_words}): {a.min()}..{a.max()}")
-        arrays.append(a.astype(np.int64))
-    offsets = np.concatenate(([0], np.cumsum([a.shape[0] for a in arrays]))).astype(np.int64)
-    return np.concatenate(arrays), offsets
-
-
-def _concat_weights(clip_weights: Sequence[ArrayLike], shape: tuple[int, ...]) -> NDArray[np.float64]:
-    """Validate and concatenate soft-assignment weights to ``shape`` (that of the words)."""
-    w = np.concatenate([np.asarray(a, dtype=np.float64) for a in clip_weights]) if len(clip_weights) else None
-    if w is None or w.shape != shape:
-        raise ValueError(
-            f"clip_weights must match clip_words clip by clip; stacked they have shape "
-            f"{None if w is None else w.shape}, the words {shape}"
-        )
-    if not (np.isfinite(w).all() and (w >= 0).all()):
-        raise ValueError("clip_weights must be finite and >= 0")
-    return w
-
-
-def _ranges(starts: NDArray[np.integer], lengths: NDArray[np.integer]) -> NDArray[np.int64]:
-    """Concatenation of ``arange(s, s + n)`` for each (s, n), without a Python loop."""
-    total = int(lengths.sum())
-    # Each run of positions is arange(total) shifted by (start - where the run begins).
-    run_begin = np.cumsum(lengths) - lengths
-    return np.arange(total, dtype=np.int64) + np.repeat(starts - run_begin, lengths)
+        self._ranker = ClipRanker(self.doc_clip_, self.doc_start_s_, self.doc_end_s_, self.n_clips_)

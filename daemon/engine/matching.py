@@ -21,7 +21,8 @@ from dataclasses import dataclass
 from numbers import Real
 from typing import Literal
 
-from motionwords.protocol.errors import ConfigError
+from motionwords.protocol.errors import ParameterError
+from motionwords.protocol.fields import check_range
 
 __all__ = ["MatchParams", "MatchEvent", "Candidate", "Matcher", "candidates_from_top"]
 
@@ -57,8 +58,9 @@ class MatchParams:
 
     Raises
     ------
-    ConfigError
-        For a value out of range; ``key`` is ``match.<field>``.
+    ParameterError
+        For a value that is not a finite number in its range; ``parameter`` is the field
+        (the config layer reports it as ``match.<field>``).
     """
 
     enter: float = 0.6
@@ -68,21 +70,11 @@ class MatchParams:
     vote_width: float = 0.25
 
     def __post_init__(self) -> None:
-        for name in ("enter", "exit", "min_hold_s", "switch_margin", "vote_width"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value):
-                raise ConfigError(f"must be a finite number; got {value!r}", key=f"match.{name}")
-        if not 0.0 < self.enter <= 1.0:
-            raise ConfigError(f"must be in (0, 1] (a cosine); got {self.enter}", key="match.enter")
-        if not 0.0 <= self.exit <= self.enter:
-            raise ConfigError(f"must be in [0, enter={self.enter}]; got {self.exit}", key="match.exit")
-        if self.min_hold_s < 0.0:
-            raise ConfigError(f"must be >= 0 seconds; got {self.min_hold_s}", key="match.min_hold_s")
-        if not 0.0 <= self.switch_margin <= 1.0:
-            raise ConfigError(f"must be in [0, 1]; got {self.switch_margin}", key="match.switch_margin")
-        if self.vote_width < 0.0:
-            raise ConfigError(f"must be >= 0 (0 = the best candidate leads); got {self.vote_width}",
-                              key="match.vote_width")
+        check_range("enter", self.enter, lo=0.0, hi=1.0, lo_open=True, error=ParameterError)  # a cosine
+        check_range("exit", self.exit, lo=0.0, hi=self.enter, error=ParameterError)
+        check_range("min_hold_s", self.min_hold_s, lo=0.0, error=ParameterError)
+        check_range("switch_margin", self.switch_margin, lo=0.0, hi=1.0, error=ParameterError)
+        check_range("vote_width", self.vote_width, lo=0.0, error=ParameterError)  # 0: the best candidate leads
 
 
 @dataclass(frozen=True, slots=True)

@@ -10,8 +10,10 @@ ordered by a fusion of their cosine and that cost. :func:`dtw_batch` computes on
 against many candidates in numpy alone (no dtaidistance), one anti-diagonal of all the cost
 matrices at a time (:meth:`DtwReranker.costs` uses dtaidistance's C code instead when the
 ``dtw`` extra is installed; the two agree to rounding). The cosine scores themselves come from
-``index.py``; measured in ``tests/bench/cross_corpus.py`` and not wired into ``motionwords
-query``/``eval`` or the live window (README, Quality: it is not a default).
+``index.py``. This is the full-resolution reference (``[rerank] method = "dtw"``, offline
+only, ~10x over the query budget); ``order.py`` holds the cheap re-ranker that ``motionwords
+query`` and the live window use (``method = "order"``). Measured in ``tests/bench/
+quality_order.py`` and ``cross_corpus.py``.
 """
 
 from __future__ import annotations

@@ -2,10 +2,8 @@
 
 :class:`IncrementalScorer` keeps one (optionally soft-weighted) word histogram's cosine with
 every document up to date one word at a time (Zhang 2008's tf-idf vector-space model, see its
-docstring for the exact formula) and ranks clips as a ``TopK``. The tables it reads
-(``ScoringTables``) and the per-clip best and top-K over document scores live in
-``scoring_tables.py``; which words enter and leave a window, and when a ranking is due, in
-``window.py``; the index in ``index.py``, persistence in ``store.py``, events in ``matching.py``.
+docstring for the exact formula) and ranks clips as a ``TopK`` over the index's
+``ScoringTables``. Which words enter and leave, and when, is the window's business.
 """
 
 from __future__ import annotations
@@ -16,9 +14,9 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from motionwords.daemon.engine.scoring_tables import ScoringTables, TopK, _clip_best, _top_k
+from motionwords.daemon.engine.scoring_tables import ScoringTables, TopK, clip_best, top_k
 
-__all__ = ["IncrementalScorer"]
+__all__ = ["IncrementalScorer", "RESYNC_EVERY", "SMALL_UPDATE", "as_word_ids", "as_weights"]
 
 log = logging.getLogger(__name__)
 
@@ -29,14 +27,15 @@ RESYNC_EVERY = 10_000
 
 #: Pushes of at most this many words take the scalar path (Python ints, no
 #: temporary arrays): numpy's per-call overhead dominates a frame's single word.
-_SMALL = 4
+SMALL_UPDATE = 4
 
 #: Weight a soft removal may exceed the histogram by before it is refused: the summed
 #: float weights drift by ~1e-16 per update, far below this, far above nothing.
 _WEIGHT_SLACK = 1e-6
 
 
-def _as_words(words: ArrayLike, n_words: int, what: str, max_ndim: int = 1) -> NDArray[np.intp]:
+def as_word_ids(words: ArrayLike, n_words: int, what: str, max_ndim: int = 1) -> NDArray[np.intp]:
+    """``words`` as an intp array of ids in ``[0, n_words)`` (ValueError naming ``what`` otherwise)."""
     arr = np.asarray(words)
     if arr.ndim == 0:
         arr = arr.reshape(1)
@@ -46,13 +45,14 @@ def _as_words(words: ArrayLike, n_words: int, what: str, max_ndim: int = 1) -> N
     arr = arr.astype(np.intp, copy=False)
     if arr.size:
         # min/max of a Python list beats two numpy reductions for a frame's few words.
-        low, high = (min(ws := arr.ravel().tolist()), max(ws)) if arr.size <= _SMALL else (arr.min(), arr.max())
+        low, high = (min(ws := arr.ravel().tolist()), max(ws)) if arr.size <= SMALL_UPDATE else (arr.min(), arr.max())
         if low < 0 or high >= n_words:
             raise ValueError(f"{what} holds word ids {low}..{high}; the vocabulary has {n_words} words")
     return arr
 
 
-def _as_weights(weights: ArrayLike, shape: tuple[int, ...], what: str) -> NDArray[np.float64]:
+def as_weights(weights: ArrayLike, shape: tuple[int, ...], what: str) -> NDArray[np.float64]:
+    """``weights`` as float64 of ``shape``, finite and >= 0 (ValueError naming ``what`` otherwise)."""
     arr = np.asarray(weights, dtype=np.float64)
     if arr.ndim == 0 and shape != ():
         arr = arr.reshape(1)
@@ -239,10 +239,10 @@ class IncrementalScorer:
             than the histogram holds.
         """
         n_words = self.tables.n_words
-        ent = _as_words(entering, n_words, "entering", max_ndim=2)
-        lea = _as_words(leaving, n_words, "leaving", max_ndim=2)
-        ew = None if entering_weights is None else _as_weights(entering_weights, ent.shape, "entering_weights")
-        lw = None if leaving_weights is None else _as_weights(leaving_weights, lea.shape, "leaving_weights")
+        ent = as_word_ids(entering, n_words, "entering", max_ndim=2)
+        lea = as_word_ids(leaving, n_words, "leaving", max_ndim=2)
+        ew = None if entering_weights is None else as_weights(entering_weights, ent.shape, "entering_weights")
+        lw = None if leaving_weights is None else as_weights(leaving_weights, lea.shape, "leaving_weights")
         ent, lea = ent.ravel(), lea.ravel()
         ew = None if ew is None else ew.ravel()
         lw = None if lw is None else lw.ravel()
@@ -258,17 +258,37 @@ class IncrementalScorer:
                                  f"the histogram holds {float(self._counts[w]):g}")
         self._update(ent, lea, ew, lw)
 
+    def shift(self, entering: list[int] | NDArray[np.intp], leaving: list[int] | NDArray[np.intp],
+              entering_weights: list[float] | NDArray[np.float64] | None = None,
+              leaving_weights: list[float] | NDArray[np.float64] | None = None) -> None:
+        """:meth:`update` for trusted entries: a window's own pushes and evictions, unchecked.
+
+        Ids are valid and 1-D, weights shaped like them (or None: 1 each), and every
+        removal is held. Python lists (a frame's few words) take the scalar path; 1-D
+        arrays go through :meth:`update`'s own bulk arithmetic.
+        """
+        if isinstance(entering, list) and isinstance(leaving, list):
+            if entering_weights is None and leaving_weights is None:
+                self._update_small(entering, leaving)
+            else:
+                assert isinstance(entering_weights, list) and isinstance(leaving_weights, list)  # the contract
+                self._update_small_soft(entering, leaving, entering_weights, leaving_weights)
+        else:
+            self._update(np.asarray(entering), np.asarray(leaving),
+                         None if entering_weights is None else np.asarray(entering_weights),
+                         None if leaving_weights is None else np.asarray(leaving_weights))
+
     def _update(self, ent: NDArray[np.intp], lea: NDArray[np.intp],
                 ew: NDArray[np.float64] | None = None, lw: NDArray[np.float64] | None = None) -> None:
         # Valid 1-D ids and removals assumed (the window only evicts what it holds).
         if ew is not None or lw is not None:
-            if ent.size + lea.size <= 2 * _SMALL:
+            if ent.size + lea.size <= 2 * SMALL_UPDATE:
                 self._update_small_soft(ent.tolist(), lea.tolist(), None if ew is None else ew.tolist(),
                                         None if lw is None else lw.tolist())
             else:
                 self._update_bulk_soft(ent, lea, ew, lw)
             return
-        if ent.size + lea.size <= 2 * _SMALL:
+        if ent.size + lea.size <= 2 * SMALL_UPDATE:
             self._update_small(ent.tolist(), lea.tolist())
             return
         n_words = self.tables.n_words
@@ -310,10 +330,30 @@ class IncrementalScorer:
                 entry = delta.setdefault(w, [0.0, 0])
                 entry[0] -= a
                 entry[1] -= 1
-        for w, (d, n) in delta.items():
-            if d or n:
-                self._apply(w, d, n)
+        self._apply_soft([(w, d, n) for w, (d, n) in delta.items() if d or n])
         self._tick(len(ent) + len(lea))
+
+    def _apply_soft(self, changes: list[tuple[int, float, int]]) -> None:
+        # _apply of each (w, d, n) in order, the dot scatter as one np.add.at: it adds in
+        # index order, so every document gets the very sums, in the very order, of one
+        # fancy-index += per word (d * W equals W for d = 1, and x + (-W) is x - W).
+        docs_list, values_list = [], []
+        counts, word_docs, word_values, sq_coef, weighted = (
+            self._counts, self._word_docs, self._word_values, self._sq_coef, self._weighted)
+        for w, d, n in changes:
+            c = float(counts[w])
+            counts[w] = c + d
+            docs = word_docs[w]
+            if docs.size:
+                docs_list.append(docs)
+                values_list.append(d * word_values[w])
+            self._sq_norm += sq_coef[w] * d * (2 * c + d)
+            if weighted[w]:
+                self._n_weighted += n
+        if len(docs_list) == 1:
+            self._dot[docs_list[0]] += values_list[0]
+        elif docs_list:
+            np.add.at(self._dot, np.concatenate(docs_list), np.concatenate(values_list))
 
     def _update_bulk_soft(self, ent: NDArray[np.intp], lea: NDArray[np.intp], ew: NDArray[np.float64] | None,
                           lw: NDArray[np.float64] | None) -> None:
@@ -387,10 +427,10 @@ class IncrementalScorer:
             The document reaching it, lowest id on ties (-1 for clips without documents).
         """
         if self._n_weighted == 0 or self._sq_norm <= 0.0:
-            return _clip_best(self.tables, np.zeros(self.tables.n_docs))
+            return clip_best(self.tables, np.zeros(self.tables.n_docs))
         # Dividing by a positive constant preserves the order, so reduce the raw dot
         # and scale only the n_clips maxima (max(dot)/r == max(dot/r) exactly).
-        best, best_doc = _clip_best(self.tables, self._dot)
+        best, best_doc = clip_best(self.tables, self._dot)
         best /= np.sqrt(self._sq_norm)
         return np.clip(best, 0.0, 1.0, out=best), best_doc
 
@@ -402,4 +442,4 @@ class IncrementalScorer:
         if int(k) != k or k < 1:
             raise ValueError(f"k must be a positive integer; got {k!r}")
         best, best_doc = self.clip_scores()
-        return _top_k(best, best_doc, int(k))
+        return top_k(best, best_doc, int(k))

@@ -3,12 +3,9 @@
 :class:`ScoringTables` holds the arrays of a fitted index that scoring needs (idf, stop
 list, CSR postings, each document's clip), validated once (a bad table raises
 ``IndexFormatError``) and shared read-only by every stream, with the per-word and
-per-clip layouts derived from them once. :func:`_clip_best` turns document scores into
-each clip's best score and document over that per-clip layout, and :func:`_top_k` the
-clips' best into a :class:`TopK` (best first, ties by clip id). Keeping a stream's
-scores up to date word by word lives in ``scoring.py``
-(:class:`~motionwords.daemon.engine.scoring.IncrementalScorer`); building the index in
-``index.py``.
+per-clip layouts derived from them once. :func:`clip_best` turns document scores into
+each clip's best score and document over that per-clip layout, and :func:`top_k` the
+clips' best into a :class:`TopK` (best first, ties by clip id).
 """
 
 from __future__ import annotations
@@ -21,7 +18,7 @@ from numpy.typing import NDArray
 
 from motionwords.protocol.errors import IndexFormatError
 
-__all__ = ["ScoringTables", "TopK"]
+__all__ = ["ScoringTables", "TopK", "clip_best", "top_k"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -180,7 +177,11 @@ class TopK(NamedTuple):
     docs: NDArray[np.int64]
 
 
-def _clip_best(t: ScoringTables, scores: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+def clip_best(t: ScoringTables, scores: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Each clip's best document score, float64 (n_clips,), and that document, int64 (lowest id on ties, -1 if none).
+
+    ``scores`` float64 (n_docs,), one per document of ``t``.
+    """
     s_sorted = scores if t.clip_order is None else scores[t.clip_order]
     best = np.zeros(t.n_clips, dtype=np.float64)
     best_doc = np.full(t.n_clips, -1, dtype=np.int64)
@@ -197,7 +198,8 @@ def _clip_best(t: ScoringTables, scores: NDArray[np.float64]) -> tuple[NDArray[n
     return best, best_doc
 
 
-def _top_k(best: NDArray[np.float64], best_doc: NDArray[np.int64], k: int) -> TopK:
+def top_k(best: NDArray[np.float64], best_doc: NDArray[np.int64], k: int) -> TopK:
+    """The ``k`` clips of ``best`` (per clip, from :func:`clip_best`) scoring > 0, best first, ties by clip id."""
     n = best.size
     if k < n:
         # argpartition picks k arbitrary members of a tie at the boundary; keep every

@@ -27,7 +27,19 @@ from typing import Any
 import numpy as np
 
 from motionwords.daemon.engine import index_checks
-from motionwords.daemon.engine.index import MotionIndex
+from motionwords.daemon.engine.index import IndexArrays, MotionIndex
+from motionwords.daemon.engine.index_manifest import (
+    ARRAYS_FILE,
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    MANIFEST_FILE,
+    array_specs,
+    build_manifest,
+    read_blocks,
+    read_manifest,
+    section,
+    tool_version,
+)
 from motionwords.daemon.engine.poses import PoseSet, encode_poses, load_poses
 from motionwords.daemon.engine.vocabularies import Block, VocabularySet
 from motionwords.daemon.engine.vocabulary import Vocabulary
@@ -35,46 +47,9 @@ from motionwords.protocol.errors import IndexFormatError
 from motionwords.protocol.safe_files import read_regular
 
 __all__ = ["FORMAT_NAME", "FORMAT_VERSION", "ARRAYS_FILE", "MANIFEST_FILE", "LoadedIndex",
-           "save_index", "load_index"]
+           "save_index", "load_index", "tool_version"]
 
 log = logging.getLogger(__name__)
-
-FORMAT_NAME = "motionwords-index"
-#: Bumped on any change to the arrays or manifest keys. Version 2 added the vocabulary
-#: blocks (``vocabulary.blocks`` and ``vocabulary<b>_*`` arrays for blocks after the first).
-FORMAT_VERSION = 2
-#: Versions :func:`load_index` reads: a version 1 index is one vocabulary over every column.
-READABLE_VERSIONS = (1, 2)
-ARRAYS_FILE = "arrays.npz"
-MANIFEST_FILE = "manifest.json"
-
-#: Every array of the format: npz key -> (dtype, source attribute). Shapes are
-#: checked against the manifest and then for cross-consistency. Blocks after the first
-#: add ``_VOCAB_ARRAYS`` under the prefix ``vocabulary<b>_`` (b = 1, 2, ...).
-_ARRAYS: dict[str, tuple[str, str]] = {
-    "vocabulary_shift": ("float32", "shift_"),
-    "vocabulary_scale": ("float32", "scale_"),
-    "vocabulary_centroids": ("float32", "centroids_"),
-    "index_idf": ("float64", "idf_"),
-    "index_stop": ("bool", "stop_"),
-    "index_indptr": ("int64", "indptr_"),
-    "index_docs": ("int32", "docs_"),
-    "index_weights": ("float32", "weights_"),
-    "index_doc_clip": ("int32", "doc_clip_"),
-    "index_doc_start_s": ("float32", "doc_start_s_"),
-    "index_doc_end_s": ("float32", "doc_end_s_"),
-}
-_VOCAB_ARRAYS = {"shift": ("float32", "shift_"), "scale": ("float32", "scale_"),
-                 "centroids": ("float32", "centroids_")}
-
-
-def _array_specs(n_blocks: int) -> dict[str, tuple[str, str]]:
-    """npz key -> (dtype, attribute) for an index of ``n_blocks`` vocabularies."""
-    specs = dict(_ARRAYS)
-    for b in range(1, n_blocks):
-        specs.update({f"vocabulary{b}_{k}": v for k, v in _VOCAB_ARRAYS.items()})
-    return specs
-
 
 @dataclass(frozen=True, slots=True)
 class LoadedIndex:
@@ -104,17 +79,6 @@ class LoadedIndex:
     poses: PoseSet | None = None
 
 
-def tool_version() -> str:
-    # Imported here: importlib.metadata pulls in email and socket, which the engine
-    # must not load just to be imported.
-    from importlib import metadata
-
-    try:
-        return metadata.version("motionwords")
-    except metadata.PackageNotFoundError:
-        return "unknown"
-
-
 def save_index(
     path: str | os.PathLike[str],
     vocabulary: VocabularySet | Vocabulary,
@@ -128,19 +92,17 @@ def save_index(
 ) -> Path:
     """Write a fitted vocabulary and index to the directory ``path`` (created if needed).
 
-    Every file is first written in full to a temporary name in the directory (and
-    fsync'd), then moved into place with ``os.replace``, ``arrays.npz`` first and
-    ``manifest.json`` last. A reader
-    therefore sees either the old pair, the new pair, or (after a crash between the
-    two moves) a new ``arrays.npz`` whose SHA-256 the old manifest does not match,
-    which :func:`load_index` refuses. Existing files are overwritten.
+    Every file is first written in full to a temporary name in the directory (and fsync'd),
+    then moved into place with ``os.replace``, ``arrays.npz`` first and ``manifest.json`` last.
+    A reader therefore sees either the old pair, the new pair, or (after a crash between the
+    two moves) a new ``arrays.npz`` whose SHA-256 the old manifest does not match, which
+    :func:`load_index` refuses. Existing files are overwritten.
 
     Parameters
     ----------
     path : path-like
         The index directory.
-    vocabulary, index : fitted VocabularySet (or one Vocabulary over every feature) and
-        MotionIndex, same ``n_words``.
+    vocabulary, index : fitted VocabularySet (or one Vocabulary over every feature), MotionIndex
     feature_names : sequence of str, length n_features
     clips : sequence of dict, length n_clips
         JSON-able per-clip records.
@@ -164,13 +126,57 @@ def save_index(
         old index is untouched.
     """
     directory = Path(path)
+    vocabulary = _checked_model(vocabulary, index, feature_names, clips, config, extra)
+    arrays, npz_bytes = _npz(vocabulary, index)
+    manifest = build_manifest(vocabulary, index, arrays, npz_bytes)
+    manifest.update(feature_names=list(feature_names), clips=list(clips), config=config, extra=extra)
+    _write_all_atomic(directory, _index_files(directory, npz_bytes, manifest, poses, index.n_clips_))
+    log.info("saved index %s: %d clips, %d documents, %d words", directory,
+             index.n_clips_, index.n_docs_, index.n_words)
+    return directory
+
+
+def _npz(vocabulary: VocabularySet, index: MotionIndex) -> tuple[dict[str, np.ndarray], bytes]:
+    """Every array of the format by its npz key, and ``arrays.npz``'s bytes."""
+    arrays = {}
+    for key, (_, attr) in array_specs(vocabulary.n_blocks).items():
+        block, _, _ = key.partition("_")
+        source = index if block == "index" else vocabulary.vocabularies[int(block[len("vocabulary"):] or 0)]
+        arrays[key] = getattr(source, attr)
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return arrays, buffer.getvalue()
+
+
+def _index_files(directory: Path, npz_bytes: bytes, manifest: dict[str, Any], poses: PoseSet | None,
+                 n_clips: int) -> list[tuple[Path, bytes]]:
+    """Every file of the directory in the order they are moved into place: arrays, poses, manifest last."""
+    # Optional drawing poses (engine/poses.py), written before the manifest that names them.
+    pose_bytes = None
+    if poses is not None:
+        if poses.n_clips != n_clips:
+            raise ValueError(f"poses hold {poses.n_clips} clips; the index {n_clips}")
+        pose_bytes, manifest["poses"] = encode_poses(poses)
+    try:
+        manifest_text = json.dumps(manifest, indent=2, allow_nan=False) + "\n"
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"index metadata is not JSON-able (clips, config or extra): {exc}") from exc
+    files = [(directory / ARRAYS_FILE, npz_bytes)]
+    if pose_bytes is not None:
+        files.append((directory / manifest["poses"]["file"], pose_bytes))
+    files.append((directory / MANIFEST_FILE, manifest_text.encode("utf-8")))
+    return files
+
+
+def _checked_model(vocabulary: VocabularySet | Vocabulary, index: MotionIndex,
+                   feature_names: list[str] | tuple[str, ...], clips: list[dict[str, Any]] | tuple[dict[str, Any], ...],
+                   config: dict[str, Any], extra: dict[str, Any] | None) -> VocabularySet:
+    """The vocabulary as a set, after checking that model and metadata agree (ValueError otherwise)."""
     if not (vocabulary.is_fitted and index.is_fitted):
         raise ValueError("save_index needs a fitted Vocabulary and MotionIndex")
     if isinstance(vocabulary, Vocabulary):
         vocabulary = VocabularySet([vocabulary], [Block("all", tuple(range(vocabulary.n_features_in_)))],
                                    vocabulary.n_features_in_)
-    feature_names = list(feature_names)
-    clips = list(clips)
     if not all(isinstance(n, str) for n in feature_names):
         raise ValueError("feature_names must all be strings")
     if len(feature_names) != vocabulary.n_features_in_:
@@ -182,55 +188,7 @@ def save_index(
         raise ValueError(f"clips must be {index.n_clips_} dicts, one per indexed clip; got {len(clips)}")
     if not isinstance(config, dict) or not (extra is None or isinstance(extra, dict)):
         raise ValueError("config (and extra, when given) must be dicts")
-
-    arrays = {}
-    for key, (_, attr) in _array_specs(vocabulary.n_blocks).items():
-        block, _, _ = key.partition("_")
-        source = index if block == "index" else vocabulary.vocabularies[int(block[len("vocabulary"):] or 0)]
-        arrays[key] = getattr(source, attr)
-    buffer = io.BytesIO()
-    np.savez(buffer, **arrays)
-    npz_bytes = buffer.getvalue()
-    manifest: dict[str, Any] = {
-        "format": FORMAT_NAME,
-        "format_version": FORMAT_VERSION,
-        "tool_version": tool_version(),
-        "arrays_file": ARRAYS_FILE,
-        "arrays_sha256": hashlib.sha256(npz_bytes).hexdigest(),
-        "arrays": {k: {"shape": list(a.shape), "dtype": str(a.dtype)} for k, a in arrays.items()},
-        "vocabulary": {"n_words": int(vocabulary.n_words), "n_features": vocabulary.n_features_in_,
-                       "blocks": [{"name": b.name, "columns": list(b.columns), "weight": float(b.weight),
-                                   "n_words": int(v.n_words), "scaling": str(v.scaling), "seed": int(v.seed),
-                                   "max_fit_frames": int(v.max_fit_frames), "n_init": int(v.n_init)}
-                                  for b, v in zip(vocabulary.blocks, vocabulary.vocabularies)]},
-        "index": {"n_words": index.n_words, "n_docs": index.n_docs_, "n_clips": index.n_clips_,
-                  "nnz": int(index.docs_.shape[0]), "n_stop_words": int(index.stop_.sum()),
-                  "rate_hz": index.rate_hz_, "stop_share": float(index.stop_share),
-                  "idf": str(index.idf)},
-        "feature_names": feature_names,
-        "clips": clips,
-        "config": config,
-        "extra": extra,
-    }
-    # Optional drawing poses (engine/poses.py), written before the manifest that names them.
-    pose_bytes = None
-    if poses is not None:
-        if poses.n_clips != index.n_clips_:
-            raise ValueError(f"poses hold {poses.n_clips} clips; the index {index.n_clips_}")
-        pose_bytes, manifest["poses"] = encode_poses(poses)
-    try:
-        manifest_text = json.dumps(manifest, indent=2, allow_nan=False) + "\n"
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"index metadata is not JSON-able (clips, config or extra): {exc}") from exc
-
-    files = [(directory / ARRAYS_FILE, npz_bytes)]
-    if pose_bytes is not None:
-        files.append((directory / manifest["poses"]["file"], pose_bytes))
-    files.append((directory / MANIFEST_FILE, manifest_text.encode("utf-8")))
-    _write_all_atomic(directory, files)
-    log.info("saved index %s: %d clips, %d documents, %d words", directory,
-             index.n_clips_, index.n_docs_, index.n_words)
-    return directory
+    return vocabulary
 
 
 def _write_all_atomic(directory: Path, files: list[tuple[Path, bytes]]) -> None:
@@ -295,19 +253,62 @@ def load_index(path: str | os.PathLike[str], *, poses: bool = False) -> LoadedIn
     """
     directory = Path(path)
     manifest_path = directory / MANIFEST_FILE
-    arrays_path = directory / ARRAYS_FILE
-    manifest = _read_manifest(manifest_path)
+    manifest = read_manifest(manifest_path)
 
     def fail(message: str, where: Path | str = manifest_path) -> IndexFormatError:
         return IndexFormatError(message, path=str(where))
 
-    vocab_meta = _section(manifest, "vocabulary", fail)
-    index_meta = _section(manifest, "index", fail)
+    vocab_meta = section(manifest, "vocabulary", fail)
+    index_meta = section(manifest, "index", fail)
     feature_names = manifest.get("feature_names")
     if not (isinstance(feature_names, list) and all(isinstance(n, str) for n in feature_names)):
         raise fail("'feature_names' must be a list of strings")
-    blocks = _blocks(manifest, vocab_meta, len(feature_names), fail)
-    specs = _array_specs(len(blocks))
+    blocks = read_blocks(manifest, vocab_meta, len(feature_names), fail)
+    arrays = _read_arrays(directory / ARRAYS_FILE, manifest, array_specs(len(blocks)), fail)
+    clips = manifest.get("clips")
+    config = manifest.get("config")
+    if not (isinstance(clips, list) and all(isinstance(c, dict) for c in clips)):
+        raise fail("'clips' must be a list of objects")
+    if not isinstance(config, dict):
+        raise fail("'config' must be an object")
+    index_checks.check_clips(clips, fail)
+    rate_hz = index_checks.check_rate(index_meta.get("rate_hz"), fail)
+    prefixes = ["vocabulary_"] + [f"vocabulary{b}_" for b in range(1, len(blocks))]
+    _check_consistency(arrays, blocks, prefixes, vocab_meta, index_meta, len(clips), fail)
+    vocabulary, index = _model(arrays, blocks, prefixes, len(feature_names), len(clips), rate_hz, index_meta, fail)
+    log.info("loaded index %s: %d clips, %d documents, %d words (%d stop words)", directory,
+             index.n_clips_, index.n_docs_, index.n_words, int(index.stop_.sum()))
+    # Drawing poses are read only on request (the view): the daemon never needs them.
+    pose_set = None
+    if poses and manifest.get("poses") is not None:
+        pose_set = load_poses(directory, manifest["poses"], len(clips))
+    return LoadedIndex(vocabulary=vocabulary, index=index, feature_names=tuple(feature_names),
+                       clips=tuple(clips), config=config, manifest=manifest, poses=pose_set)
+
+
+def _model(arrays: dict[str, np.ndarray], blocks: list[tuple[Block, dict[str, Any]]], prefixes: list[str],
+           n_features: int, n_clips: int, rate_hz: float, index_meta: dict[str, Any],
+           fail: index_checks.Fail) -> tuple[VocabularySet, MotionIndex]:
+    """The vocabulary set and the index rebuilt from checked arrays (their own checks as IndexFormatError)."""
+    try:
+        vocabulary = VocabularySet(
+            [Vocabulary.from_arrays(arrays[p + "shift"], arrays[p + "scale"], arrays[p + "centroids"], **params)
+             for (_, params), p in zip(blocks, prefixes)],
+            [b for b, _ in blocks], n_features)
+        index = MotionIndex.from_arrays(
+            IndexArrays(idf=arrays["index_idf"], stop=arrays["index_stop"], indptr=arrays["index_indptr"],
+                        docs=arrays["index_docs"], weights=arrays["index_weights"],
+                        doc_clip=arrays["index_doc_clip"], doc_start_s=arrays["index_doc_start_s"],
+                        doc_end_s=arrays["index_doc_end_s"], n_clips=n_clips, rate_hz=rate_hz),
+            stop_share=index_meta.get("stop_share", 0.5), idf_variant=index_meta.get("idf", "log"))
+    except (ValueError, TypeError) as exc:
+        raise fail(f"inconsistent index: {exc}") from exc
+    return vocabulary, index
+
+
+def _read_arrays(arrays_path: Path, manifest: dict[str, Any], specs: dict[str, tuple[str, str]],
+                 fail: index_checks.Fail) -> dict[str, np.ndarray]:
+    """``arrays.npz``: declared sizes bounded before reading, SHA-256 against the manifest, members checked."""
     declared = index_checks.declared_nbytes(manifest.get("arrays"), specs, fail)
     try:
         npz_bytes = read_regular(arrays_path, declared + index_checks.NPZ_OVERHEAD_BYTES * len(specs))
@@ -317,18 +318,13 @@ def load_index(path: str | os.PathLike[str], *, poses: bool = False) -> LoadedIn
     if digest != manifest.get("arrays_sha256"):
         raise fail(f"SHA-256 is {digest}, the manifest records {manifest.get('arrays_sha256')!r}; "
                    "the arrays file is corrupt or belongs to another manifest", arrays_path)
-    arrays = index_checks.read_npz(npz_bytes, manifest["arrays"], specs, fail, str(arrays_path))
+    return index_checks.read_npz(npz_bytes, manifest["arrays"], specs, fail, str(arrays_path))
 
-    clips = manifest.get("clips")
-    config = manifest.get("config")
-    if not (isinstance(clips, list) and all(isinstance(c, dict) for c in clips)):
-        raise fail("'clips' must be a list of objects")
-    if not isinstance(config, dict):
-        raise fail("'config' must be an object")
-    index_checks.check_clips(clips, fail)
-    rate_hz = index_checks.check_rate(index_meta.get("rate_hz"), fail)
 
-    prefixes = ["vocabulary_"] + [f"vocabulary{b}_" for b in range(1, len(blocks))]
+def _check_consistency(arrays: dict[str, np.ndarray], blocks: list[tuple[Block, dict[str, Any]]],
+                       prefixes: list[str], vocab_meta: dict[str, Any], index_meta: dict[str, Any],
+                       n_clips: int, fail: index_checks.Fail) -> None:
+    """Shapes across the vocabularies, the index and the records; the posting and span invariants."""
     for (block, _), prefix in zip(blocks, prefixes):
         shape = arrays[prefix + "centroids"].shape
         width = shape[1] if len(shape) == 2 else None
@@ -343,97 +339,11 @@ def load_index(path: str | os.PathLike[str], *, poses: bool = False) -> LoadedIn
             raise fail(f"{key} has shape {arrays[key].shape}; the vocabulary has {n_words} words")
     if arrays["index_indptr"].shape != (n_words + 1,):
         raise fail(f"index_indptr has shape {arrays['index_indptr'].shape}; expected ({n_words + 1},)")
-    if index_meta.get("n_clips") != len(clips):
-        raise fail(f"index has n_clips={index_meta.get('n_clips')!r} but {len(clips)} clip records")
+    if index_meta.get("n_clips") != n_clips:
+        raise fail(f"index has n_clips={index_meta.get('n_clips')!r} but {n_clips} clip records")
     n_docs = arrays["index_doc_clip"].shape[0]
     for key, value in (("n_words", n_words), ("n_docs", n_docs)):
         if index_meta.get(key) != value:
             raise fail(f"index {key}={index_meta.get(key)!r} disagrees with the arrays ({value})")
     index_checks.check_scoring(arrays["index_idf"], arrays["index_stop"], arrays["index_indptr"], fail)
     index_checks.check_spans(arrays["index_doc_start_s"], arrays["index_doc_end_s"], fail)
-
-    try:
-        vocabulary = VocabularySet(
-            [Vocabulary.from_arrays(arrays[p + "shift"], arrays[p + "scale"], arrays[p + "centroids"], **params)
-             for (_, params), p in zip(blocks, prefixes)],
-            [b for b, _ in blocks], len(feature_names))
-        index = MotionIndex.from_arrays(
-            idf=arrays["index_idf"], stop=arrays["index_stop"], indptr=arrays["index_indptr"],
-            docs=arrays["index_docs"], weights=arrays["index_weights"],
-            doc_clip=arrays["index_doc_clip"], doc_start_s=arrays["index_doc_start_s"],
-            doc_end_s=arrays["index_doc_end_s"], n_clips=len(clips),
-            rate_hz=rate_hz, stop_share=index_meta.get("stop_share", 0.5),
-            idf_variant=index_meta.get("idf", "log"),
-        )
-    except (ValueError, TypeError) as exc:
-        raise fail(f"inconsistent index: {exc}") from exc
-    log.info("loaded index %s: %d clips, %d documents, %d words (%d stop words)", directory,
-             index.n_clips_, index.n_docs_, index.n_words, int(index.stop_.sum()))
-    # Drawing poses are read only on request (the view): the daemon never needs them.
-    pose_set = None
-    if poses and manifest.get("poses") is not None:
-        pose_set = load_poses(directory, manifest["poses"], len(clips))
-    return LoadedIndex(vocabulary=vocabulary, index=index, feature_names=tuple(feature_names),
-                       clips=tuple(clips), config=config, manifest=manifest, poses=pose_set)
-
-
-def _read_manifest(manifest_path: Path) -> dict[str, Any]:
-    """Parse the manifest and check format name and version."""
-    try:
-        manifest = json.loads(read_regular(manifest_path, index_checks.MAX_MANIFEST_BYTES).decode("utf-8"))
-    except OSError as exc:
-        raise IndexFormatError(f"cannot read the manifest: {exc.strerror or exc}",
-                               path=str(manifest_path)) from exc
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise IndexFormatError(f"manifest is not valid UTF-8 JSON: {exc}", path=str(manifest_path)) from exc
-    if not isinstance(manifest, dict):
-        raise IndexFormatError(f"manifest must be a JSON object; got {type(manifest).__name__}",
-                               path=str(manifest_path))
-    if manifest.get("format") != FORMAT_NAME:
-        raise IndexFormatError(f"format is {manifest.get('format')!r}; expected {FORMAT_NAME!r}",
-                               path=str(manifest_path))
-    version = manifest.get("format_version")
-    if isinstance(version, bool) or version not in READABLE_VERSIONS:
-        raise IndexFormatError(f"format_version is {version!r}; this build reads versions "
-                               f"{', '.join(map(str, READABLE_VERSIONS))} (rebuild the index)",
-                               path=str(manifest_path))
-    if manifest.get("arrays_file") != ARRAYS_FILE:
-        raise IndexFormatError(f"arrays_file is {manifest.get('arrays_file')!r}; expected {ARRAYS_FILE!r}",
-                               path=str(manifest_path))
-    return manifest
-
-
-def _section(manifest: dict[str, Any], key: str, fail) -> dict[str, Any]:
-    value = manifest.get(key)
-    if not isinstance(value, dict):
-        raise fail(f"'{key}' must be an object")
-    return value
-
-
-_PARAMS = ("n_words", "scaling", "seed", "max_fit_frames", "n_init")
-
-
-def _blocks(manifest: dict[str, Any], vocab_meta: dict[str, Any], n_features: int,
-            fail) -> list[tuple[Block, dict[str, Any]]]:
-    """The vocabulary blocks with each one's Vocabulary parameters (version 1: one over every column)."""
-    if manifest.get("format_version") == 1:
-        if n_features < 1:
-            raise fail("'feature_names' is empty; the vocabulary needs at least one feature")
-        return [(Block("all", tuple(range(n_features))), {k: vocab_meta.get(k) for k in _PARAMS})]
-    records = vocab_meta.get("blocks")
-    if not isinstance(records, list) or not records or not all(isinstance(r, dict) for r in records):
-        raise fail("'vocabulary.blocks' must be a non-empty list of objects")
-    out = []
-    for i, r in enumerate(records):
-        columns = r.get("columns")
-        try:
-            if not isinstance(columns, list):
-                raise ValueError(f"columns must be a list; got {columns!r}")
-            block = Block(r.get("name"), tuple(columns), r.get("weight"))
-        except (TypeError, ValueError) as exc:
-            raise fail(f"vocabulary.blocks[{i}]: {exc}") from exc
-        if block.columns[-1] >= n_features:
-            raise fail(f"vocabulary.blocks[{i}] reads column {block.columns[-1]}; "
-                       f"{n_features} feature names are listed")
-        out.append((block, {k: r.get(k) for k in _PARAMS}))
-    return out

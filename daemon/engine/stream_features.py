@@ -5,27 +5,27 @@ keeps just enough state (last source frame, next grid index, last pose row and b
 frame) to return, per push, exactly the 41-D rows that
 ``relational_features(resample(positions, times_s)[0])`` gives for the grid points that
 became known, plus the two live-only rules (out-of-order frames dropped, long gaps
-restart the grid). :func:`_finish_many` finishes the steps of many featurizers in one
-batch for the stream table. The feature table, the constants and the batch (offline)
-functions it shares, :func:`_pose_and_body` and :func:`_root_motion` among them, live in
-:mod:`~motionwords.daemon.engine.features`; the grid arithmetic lives in
-:mod:`~motionwords.daemon.engine.resample`.
+restart the grid). For the live path a push comes in two halves: :meth:`StreamFeaturizer.advance`
+resamples a frame into a :class:`GridStep` (grid poses, no rows yet), and :func:`finish_many`
+makes the rows of many featurizers' steps in one numpy batch (the fixed cost of one call
+dominates a single row). The feature code itself is ``features.py``'s, shared with offline.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from motionwords.daemon.engine.features import (
-    _S_ROOT,
     N_FEATURES,
     N_JOINTS,
     N_POSE_FEATURES,
-    _pose_and_body,
-    _root_motion,
+    S_ROOT,
+    pose_and_body,
+    root_motion,
 )
 from motionwords.daemon.engine.resample import (
     ANALYSIS_RATE_HZ,
@@ -37,9 +37,31 @@ from motionwords.daemon.engine.resample import (
     interpolate,
 )
 
-__all__ = ["StreamFeaturizer"]
+__all__ = ["StreamFeaturizer", "GridStep", "finish_many"]
 
 _NO_ROWS = np.empty((0, N_FEATURES), dtype=np.float32)  # copied out: callers own what push returns
+
+
+@dataclass(slots=True, eq=False)
+class GridStep:
+    """What one frame completed on a featurizer's grid, waiting for its feature rows.
+
+    Attributes
+    ----------
+    featurizer : StreamFeaturizer
+        The featurizer that made it; its steps must be finished in the order made.
+    positions : float64 (n, 15, 3), n >= 1
+        The new grid poses (canonical joints, Y-up).
+    first : bool
+        Whether the step opens a segment (its first row has no row before it).
+    t_s : float
+        Grid time of the last pose, seconds.
+    """
+
+    featurizer: StreamFeaturizer
+    positions: NDArray[np.float64]
+    first: bool
+    t_s: float
 
 
 class StreamFeaturizer:
@@ -84,7 +106,7 @@ class StreamFeaturizer:
         self._t0 = 0.0
         self._next_k = 0
         # Time of grid point _next_k (t0 + k / rate, grid_count's very expression): a
-        # frame before it completes no row, which _advance decides without numpy.
+        # frame before it completes no row, which advance decides without numpy.
         self._next_grid_t = -np.inf
 
     def push(self, positions: ArrayLike, times_s: ArrayLike) -> NDArray[np.float32]:
@@ -122,16 +144,18 @@ class StreamFeaturizer:
         caller hands it over and must not change it); ``t`` a finite float, seconds. The
         live hot path: a frame between two grid points costs a few float comparisons.
         """
-        step = self._advance(pos, t)
-        return None if step is None else self._finish(*step)
+        step = self.advance(pos, t)
+        return None if step is None else self.finish(step)
 
-    def _advance(self, pos: NDArray[np.float64], t: float) -> tuple[NDArray[np.float64], bool] | None:
-        """First half of :meth:`_push_frame`: resample, leave the feature rows for later.
+    def advance(self, pos: NDArray[np.float64], t: float) -> GridStep | None:
+        """The first half of a one-frame push: resample, leave the feature rows for later.
 
-        Moves the resampling state (last frame, grid) past the frame and returns the grid
-        positions ``(n, 15, 3)`` it completes with whether they open a segment, or None.
-        Their rows come from ``_finish(*step)`` or, for several streams' steps at once,
-        :func:`_finish_many`; steps of one featurizer must be finished in order.
+        ``pos`` float64 ``(15, 3)``, finite, kept as the stream's last frame (the caller
+        hands it over); ``t`` a finite float, seconds. Not validated: the live path's
+        frames were checked when decoded. Moves the resampling state (last frame, grid)
+        past the frame and returns the grid poses it completes, or None (most frames
+        between two grid points: a few float comparisons). Their rows come from
+        :meth:`finish` or, for several featurizers' steps at once, :func:`finish_many`.
         """
         t_prev = self._last_t
         if t <= t_prev:
@@ -151,10 +175,10 @@ class StreamFeaturizer:
         self._set_next_k(k_stop)
         # Every new grid time lies in (t_prev, t]: interpolate()'s formula, one bracket.
         w = ((grid_t - t_prev) / (t - t_prev))[:, None, None]
-        return (1.0 - w) * p_prev + w * pos, False
+        return self._step((1.0 - w) * p_prev + w * pos, False)
 
-    def _n_rows_at(self, t: float) -> int:
-        """Rows a frame at time ``t`` would complete, gaps and drops aside (a hint; nothing changes)."""
+    def rows_at(self, t: float) -> int:
+        """Rows a frame at time ``t`` would complete, gaps and drops aside (a peek; nothing changes)."""
         if t < self._next_grid_t or t <= self._last_t:
             return 0
         if t - self._last_t > self.max_gap_s:
@@ -192,15 +216,18 @@ class StreamFeaturizer:
         self._next_k = k
         self._next_grid_t = self._t0 + k / self.rate_hz
 
+    def _step(self, grid_pos: NDArray[np.float64], first: bool) -> GridStep:
+        return GridStep(self, grid_pos, first, self._t0 + (self._next_k - 1) / self.rate_hz)
+
     def _push_segment(
         self, pos: NDArray[np.float64], times: NDArray[np.float64], new_segment: bool
     ) -> NDArray[np.float32]:
         step = self._advance_segment(pos, times, new_segment)
-        return _NO_ROWS.copy() if step is None else self._finish(*step)
+        return _NO_ROWS.copy() if step is None else self.finish(step)
 
     def _advance_segment(
         self, pos: NDArray[np.float64], times: NDArray[np.float64], new_segment: bool
-    ) -> tuple[NDArray[np.float64], bool] | None:
+    ) -> GridStep | None:
         t_prev, p_prev = self._last_t, self._last_pos
         if new_segment:
             self._t0 = float(times[0])
@@ -223,14 +250,12 @@ class StreamFeaturizer:
         else:
             src_pos = np.concatenate((p_prev[None], pos))
             grid_pos = interpolate(src_pos, np.concatenate(([t_prev], times)), grid_t)
-        return grid_pos, new_segment
+        return self._step(grid_pos, new_segment)
 
-    def _finish(self, grid_pos: NDArray[np.float64], first: bool) -> NDArray[np.float32]:
-        """The 41-D rows of a step's grid positions ``(n, 15, 3)``, n >= 1.
-
-        ``first``: the step opens a segment, so its first row has no row before it.
-        """
-        pose, body = _pose_and_body(grid_pos)
+    def finish(self, step: GridStep) -> NDArray[np.float32]:
+        """The 41-D rows, float32 ``(n, 41)``, of a step this featurizer made (in order)."""
+        grid_pos, first = step.positions, step.first
+        pose, body = pose_and_body(grid_pos)
         if first:
             last, last_body = pose[:1], body[:1]
         else:
@@ -243,31 +268,28 @@ class StreamFeaturizer:
         out = np.empty((pose.shape[0], N_FEATURES), dtype=np.float32)
         out[:, :N_POSE_FEATURES] = pose
         # (f - f) * rate is exactly 0 for the first row of a segment, as offline.
-        out[:, N_POSE_FEATURES:_S_ROOT.start] = (pose - prev) * self.rate_hz
-        out[:, _S_ROOT] = _root_motion(prev_body, body, self.rate_hz)
+        out[:, N_POSE_FEATURES:S_ROOT.start] = (pose - prev) * self.rate_hz
+        out[:, S_ROOT] = root_motion(prev_body, body, self.rate_hz)
         if first:
             # Offline sets row 0's root motion to 0; here it is a frame against itself,
             # which is 0 too (atan2(0, 1) = 0), but say so explicitly rather than rely on it.
-            out[0, _S_ROOT] = 0.0
+            out[0, S_ROOT] = 0.0
         return out
 
 
-def _finish_many(
-    steps: Sequence[tuple[StreamFeaturizer, NDArray[np.float64], bool]],
-) -> list[NDArray[np.float32]]:
-    """``[f._finish(grid_pos, first) for f, grid_pos, first in steps]``, as one batch.
+def finish_many(steps: Sequence[GridStep]) -> list[NDArray[np.float32]]:
+    """``[step.featurizer.finish(step) for step in steps]``, as one batch.
 
-    The steps (from :meth:`StreamFeaturizer._advance`, in order per featurizer, any number
-    of featurizers interleaved) share one :func:`_pose_and_body` call and one pass of the
+    The steps (in order per featurizer, any number of featurizers interleaved) share one
+    :func:`~motionwords.daemon.engine.features.pose_and_body` call and one pass of the
     velocity and root-motion arithmetic, whose fixed numpy overhead dominates a single
     row. Every operation is element-wise per row (the previous row of each is gathered by
-    index), so each row gets the bits ``_finish`` would give it. Returns one (views of
-    one) float32 array per step.
+    index), so each row gets the bits :meth:`StreamFeaturizer.finish` would give it.
+    Returns one (views of one) float32 array per step.
     """
     if len(steps) == 1:
-        f, grid_pos, first = steps[0]
-        return [f._finish(grid_pos, first)]
-    pose, body = _pose_and_body(np.concatenate([grid_pos for _, grid_pos, _ in steps]))
+        return [steps[0].featurizer.finish(steps[0])]
+    pose, body = pose_and_body(np.concatenate([step.positions for step in steps]))
     n_rows = pose.shape[0]
     # prev[r]: the row before row r, as an index into pose followed by the seeds (the last
     # row of each continuing featurizer before this batch); a segment's first row is its own.
@@ -278,8 +300,9 @@ def _finish_many(
     last_row: dict[StreamFeaturizer, int] = {}
     bounds: list[tuple[int, int]] = []
     r = 0
-    for f, grid_pos, first in steps:
-        k = grid_pos.shape[0]
+    for step in steps:
+        f, first = step.featurizer, step.first
+        k = step.positions.shape[0]
         if first:
             prev[r] = r
             firsts.append(r)
@@ -300,9 +323,9 @@ def _finish_many(
         all_pose, all_body = pose, body
     out = np.empty((n_rows, N_FEATURES), dtype=np.float32)
     out[:, :N_POSE_FEATURES] = pose
-    out[:, N_POSE_FEATURES:_S_ROOT.start] = (pose - all_pose[prev]) * rate[:, None]
-    out[:, _S_ROOT] = _root_motion(all_body[prev], body, rate)
-    out[firsts, _S_ROOT] = 0.0  # as _finish says: explicit rather than atan2(0, 1)
+    out[:, N_POSE_FEATURES:S_ROOT.start] = (pose - all_pose[prev]) * rate[:, None]
+    out[:, S_ROOT] = root_motion(all_body[prev], body, rate)
+    out[firsts, S_ROOT] = 0.0  # as finish says: explicit rather than atan2(0, 1)
     for f, j in last_row.items():
         f._last_pose, f._last_body = pose[j : j + 1], body[j : j + 1]
     return [out[lo:hi] for lo, hi in bounds]

@@ -21,13 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from motionwords.daemon.engine.vocabulary import (
-    _CHUNK_FRAMES,
-    MIN_SOFT_WEIGHT,
-    Vocabulary,
-    _as_features,
-    _check_soft,
-)
+from motionwords.daemon.engine.assign import FusedKernel, as_features, check_soft
+from motionwords.daemon.engine.vocabulary import Vocabulary
 
 __all__ = ["Block", "VocabularySet", "fit_vocabulary_set"]
 
@@ -85,6 +80,9 @@ class VocabularySet:
     ----------
     offsets_ : int64 (n_blocks + 1,)
         First word id of each block, then ``n_words``.
+    kernel : FusedKernel
+        Every block's nearest-word search in one matrix product (``assign.py``), which
+        :meth:`transform` and :meth:`transform_soft` call after validating.
 
     Raises
     ------
@@ -112,28 +110,9 @@ class VocabularySet:
         self.n_features_in_ = int(n_features)
         self.offsets_ = np.concatenate(([0], np.cumsum([v.n_words for v in vocabularies]))).astype(np.int64)
         self.n_words = int(self.offsets_[-1])
-        self._fuse()
-
-    def _fuse(self) -> None:
-        # Every block's scores in one matmul: with z_b = (x[cols_b] - shift_b) / scale_b,
-        # ||c_k||^2 / 2 - z_b . c_k = bias_k - x . a_k, a_k = c_k / scale_b on the block's
-        # columns (0 elsewhere), bias_k = ||c_k||^2 / 2 + (shift_b / scale_b) . c_k.
-        # Blocks are then padded to the largest one (pads score +inf, never chosen), so
-        # the nearest words of all blocks come from one argpartition per frame.
-        n_pad = max(v.n_words for v in self.vocabularies)
-        a = np.zeros((self.n_features_in_, self.n_words))
-        bias = np.zeros(self.n_words)
-        gather = np.full((self.n_blocks, n_pad), self.n_words, dtype=np.intp)
-        for b, (v, block) in enumerate(zip(self.vocabularies, self.blocks)):
-            lo, hi = self.offsets_[b], self.offsets_[b + 1]
-            c_t = v._centroids64_t  # (n_columns, k)
-            a[list(block.columns), lo:hi] = c_t / v._scale64[:, None]
-            bias[lo:hi] = v._half_sq_norms + (v._shift64 / v._scale64) @ c_t
-            gather[b, : hi - lo] = np.arange(lo, hi)
-        self._a, self._bias, self._gather = a, bias, gather
-        self._tau = np.array([v._soft_tau for v in self.vocabularies])[None, :, None]
-        self._block_weight = np.array([blk.weight for blk in self.blocks])[None, :, None]
-        self._offsets3 = self.offsets_[:-1][None, :, None]
+        # Every block's nearest-word search in one matrix product (assign.py).
+        self.kernel = FusedKernel([v.kernel for v in vocabularies], [b.columns for b in blocks],
+                                  [b.weight for b in blocks], self.n_features_in_)
 
     @property
     def n_blocks(self) -> int:
@@ -150,16 +129,21 @@ class VocabularySet:
         """True for one block with weight 1: hard words are then one word per frame."""
         return self.n_blocks == 1 and self.blocks[0].weight == 1.0
 
+    def uses_weighted_words(self, soft_words: int) -> bool:
+        """The one rule for how frames count, in the index, a query and the live window alike.
+
+        True (``soft_words > 1`` or a set that is not :attr:`is_plain`): each frame counts the
+        ``soft_words`` nearest words of every block, weighted (:meth:`transform_soft`).
+        False: one hard word per frame, ``vocabularies[0].transform``'s.
+        """
+        return soft_words > 1 or not self.is_plain
+
     def transform(self, features: ArrayLike) -> NDArray[np.int32]:
         """Nearest word of every block for each frame: int32 (n_frames, n_blocks), offset ids.
 
         Each block's words weigh ``blocks[b].weight`` (see :meth:`transform_soft` with 1 word).
         """
-        x = self._check(features)
-        parts = [self._scores(x[i:i + _CHUNK_FRAMES]).argmin(axis=2)
-                 for i in range(0, max(x.shape[0], 1), _CHUNK_FRAMES)]
-        near = parts[0] if len(parts) == 1 else np.concatenate(parts)
-        return (near + self._offsets3[..., 0]).astype(np.int32)
+        return self.kernel.nearest(self._check(features))
 
     def transform_soft(
         self, features: ArrayLike, n_nearest: int = 3, width: float = 1.5
@@ -183,46 +167,11 @@ class VocabularySet:
         """
         x = self._check(features)
         smallest = min(v.n_words for v in self.vocabularies)
-        _check_soft(n_nearest, width, smallest, "the smallest vocabulary's n_words")
-        return self._transform_soft(x, int(n_nearest), float(width))
-
-    def _transform_soft(
-        self, x: NDArray[np.floating], n_nearest: int, width: float
-    ) -> tuple[NDArray[np.int32], NDArray[np.float32]]:
-        """:meth:`transform_soft` without validation."""
-        if x.shape[0] <= _CHUNK_FRAMES:
-            return self._soft(x, n_nearest, width)
-        parts = [self._soft(x[i:i + _CHUNK_FRAMES], n_nearest, width) for i in range(0, x.shape[0], _CHUNK_FRAMES)]
-        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
-
-    def _scores(self, x: NDArray[np.floating]) -> NDArray[np.float64]:
-        """(n_frames, n_blocks, n_pad): ``||c_k||^2 / 2 - z . c_k`` per block, +inf on pads."""
-        flat = np.empty((x.shape[0], self.n_words + 1))
-        np.subtract(self._bias, np.asarray(x, dtype=np.float64) @ self._a, out=flat[:, :-1])
-        flat[:, -1] = np.inf
-        return flat[:, self._gather]
-
-    def _soft(self, x: NDArray[np.floating], n_nearest: int, width: float) -> tuple[
-            NDArray[np.int32], NDArray[np.float32]]:
-        # Vocabulary._soft for every block at once (same weights, same tie rule).
-        scores = self._scores(x)
-        n_frames = scores.shape[0]
-        if n_nearest < scores.shape[2]:
-            near = np.argpartition(scores, n_nearest - 1, axis=2)[:, :, :n_nearest]
-        else:
-            near = np.broadcast_to(np.arange(scores.shape[2]), scores.shape).copy()
-        near_scores = np.take_along_axis(scores, near, axis=2)
-        order = np.lexsort((near, near_scores), axis=2)
-        near = np.take_along_axis(near, order, axis=2)
-        near_scores = np.take_along_axis(near_scores, order, axis=2)
-        w = np.exp(-2.0 * (near_scores - near_scores[:, :, :1]) / (width * self._tau))
-        w[w < MIN_SOFT_WEIGHT] = 0.0
-        w *= self._block_weight / w.sum(axis=2, keepdims=True)
-        words = (near + self._offsets3).reshape(n_frames, -1).astype(np.int32)
-        return words, w.reshape(n_frames, -1).astype(np.float32)
+        check_soft(n_nearest, width, smallest, "the smallest vocabulary's n_words")
+        return self.kernel.soft(x, int(n_nearest), float(width))
 
     def _check(self, features: ArrayLike) -> NDArray[np.float64]:
-        x = _as_features(features, "features", allow_empty=True)
+        x = as_features(features, "features", allow_empty=True)
         if x.shape[1] != self.n_features_in_:
             raise ValueError(f"features have {x.shape[1]} columns; this vocabulary set maps {self.n_features_in_}")
         return x
@@ -241,6 +190,7 @@ def fit_vocabulary_set(
     scaling: str = "zscore",
     seed: int = 0,
     max_fit_frames: int = 100_000,
+    n_init: int = 3,
 ) -> VocabularySet:
     """Fit one :class:`Vocabulary` per block on its columns of ``features``.
 
@@ -254,14 +204,14 @@ def fit_vocabulary_set(
     column_weights : sequence of (float array or None) or None
         Per block, ``Vocabulary(weights=)`` over the block's columns (length
         ``len(block.columns)``); ``None`` weighs every column 1.
-    scaling, seed, max_fit_frames
+    scaling, seed, max_fit_frames, n_init
         As :class:`Vocabulary`; every block uses the same ones.
 
     Returns
     -------
     VocabularySet
     """
-    x = _as_features(features, "features")
+    x = as_features(features, "features")
     blocks = tuple(blocks)
     if len(n_words) != len(blocks):
         raise ValueError(f"{len(n_words)} word counts for {len(blocks)} blocks")
@@ -272,6 +222,7 @@ def fit_vocabulary_set(
     for block, k, w in zip(blocks, n_words, weights):
         if block.columns[-1] >= x.shape[1]:
             raise ValueError(f"block {block.name!r} reads column {block.columns[-1]}; features have {x.shape[1]}")
-        vocab = Vocabulary(n_words=k, scaling=scaling, seed=seed, max_fit_frames=max_fit_frames, weights=w)
+        vocab = Vocabulary(n_words=k, scaling=scaling, seed=seed, max_fit_frames=max_fit_frames, n_init=n_init,
+                           weights=w)
         vocabularies.append(vocab.fit(x[:, list(block.columns)]))
     return VocabularySet(vocabularies, blocks, x.shape[1])

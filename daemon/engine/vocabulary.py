@@ -5,7 +5,7 @@ features and their velocities, Zhang 2008, plus root motion) and clusters them w
 k-means; each centroid is one "motion word" and every frame maps to the id of its
 nearest centroid. Fitting uses scikit-learn's ``KMeans`` (imported lazily inside
 :meth:`Vocabulary.fit` so the live daemon never loads it); mapping frames to words is
-numpy only. Computing the features lives in ``features.py``, counting words into
+numpy only, in ``assign.py``. Computing the features lives in ``features.py``, counting words into
 documents in ``index.py`` and saving a fitted vocabulary in ``store.py``.
 """
 
@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from motionwords.daemon.engine.assign import MIN_SOFT_WEIGHT, VocabularyKernel, as_features, check_soft
 
 __all__ = ["Vocabulary", "SCALINGS", "MIN_STD", "MIN_SOFT_WEIGHT"]
 
@@ -29,13 +31,6 @@ SCALINGS: tuple[str, ...] = ("raw", "zscore")
 #: body unit is sensor noise; without the floor a feature that is constant in the
 #: training clips would turn that noise into huge z-scores and swamp the distance.
 MIN_STD = 1e-3
-
-
-#: Relative soft-assignment weight (against the nearest word's) below which a word gets 0.
-MIN_SOFT_WEIGHT = 1e-3
-
-#: Frames mapped per block by transform().
-_CHUNK_FRAMES = 10_000
 
 
 class Vocabulary:
@@ -77,6 +72,9 @@ class Vocabulary:
         Divides each shifted feature; always > 0.
     centroids_ : float32 (n_words, n_features)
         Word centroids in the scaled space.
+    kernel : VocabularyKernel
+        The nearest-word search over them (``assign.py``), which :meth:`transform` and
+        :meth:`transform_soft` call after validating.
 
     Examples
     --------
@@ -126,7 +124,7 @@ class Vocabulary:
             (scaled) frames in the clustered sample than ``n_words``.
         """
         self._check_params()
-        x = _as_features(features, "features")
+        x = as_features(features, "features")
         n_frames, n_features = x.shape
 
         weights = self._check_weights(n_features)
@@ -147,7 +145,7 @@ class Vocabulary:
         # in exactly the space that transform() maps frames into.
         z = (x - shift32.astype(np.float64)) / scale32.astype(np.float64)
 
-        n_distinct = np.unique(z, axis=0).shape[0]
+        n_distinct = _distinct_rows(z, self.n_words)
         if n_distinct < self.n_words:
             raise ValueError(
                 f"Vocabulary.fit needs at least n_words={self.n_words} distinct frames to "
@@ -244,13 +242,13 @@ class Vocabulary:
             If the vocabulary is not fitted or the features are malformed.
         """
         self._check_fitted()
-        x = _as_features(features, "features", allow_empty=True)
+        x = as_features(features, "features", allow_empty=True)
         if x.shape[1] != self.n_features_in_:
             raise ValueError(
                 f"features have {x.shape[1]} columns; this vocabulary was fitted on "
                 f"{self.n_features_in_}"
             )
-        return self._transform(x)
+        return self.kernel.nearest(x)
 
     def transform_soft(
         self, features: ArrayLike, n_nearest: int = 3, width: float = 1.5
@@ -287,65 +285,14 @@ class Vocabulary:
             If not fitted, malformed features, or a bad ``n_nearest`` or ``width``.
         """
         self._check_fitted()
-        x = _as_features(features, "features", allow_empty=True)
+        x = as_features(features, "features", allow_empty=True)
         if x.shape[1] != self.n_features_in_:
             raise ValueError(
                 f"features have {x.shape[1]} columns; this vocabulary was fitted on "
                 f"{self.n_features_in_}"
             )
-        _check_soft(n_nearest, width, self.n_words, "n_words")
-        return self._transform_soft(x, int(n_nearest), float(width))
-
-    def _transform_soft(
-        self, x: NDArray[np.float64], n_nearest: int, width: float
-    ) -> tuple[NDArray[np.int32], NDArray[np.float32]]:
-        """:meth:`transform_soft` without validation."""
-        parts = [self._soft(x[i:i + _CHUNK_FRAMES], n_nearest, width)
-                 for i in range(0, max(x.shape[0], 1), _CHUNK_FRAMES)]
-        if len(parts) == 1:
-            return parts[0]
-        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
-
-    def _soft(
-        self, x: NDArray[np.float64], n_nearest: int, width: float
-    ) -> tuple[NDArray[np.int32], NDArray[np.float32]]:
-        z = (x - self._shift64) / self._scale64
-        # scores = (d_k - |z|^2) / 2, so d_k - d_j = 2 (scores_k - scores_j).
-        scores = self._half_sq_norms - z @ self._centroids64_t
-        if n_nearest < self.n_words:
-            near = np.argpartition(scores, n_nearest - 1, axis=1)[:, :n_nearest]
-        else:
-            near = np.broadcast_to(np.arange(self.n_words), scores.shape).copy()
-        near_scores = np.take_along_axis(scores, near, axis=1)
-        # Nearest first; ties go to the lower id, as in transform().
-        order = np.lexsort((near, near_scores), axis=1)
-        near = np.take_along_axis(near, order, axis=1)
-        near_scores = np.take_along_axis(near_scores, order, axis=1)
-        w = np.exp(-2.0 * (near_scores - near_scores[:, :1]) / (width * self._soft_tau))
-        # A negligible tail would still count as an occurrence in the index's document
-        # frequencies (and push common words over the stop share): drop it.
-        w[w < MIN_SOFT_WEIGHT] = 0.0
-        w /= w.sum(axis=1, keepdims=True)
-        return near.astype(np.int32), w.astype(np.float32)
-
-    def _transform(self, features: NDArray[np.floating]) -> NDArray[np.int32]:
-        """:meth:`transform` without validation: fitted, 2-D, right width, finite."""
-        # argmin_k ||z - c_k||^2 = argmin_k (||c_k||^2 / 2 - z.c_k): ||z||^2 is the same
-        # for every k and is dropped. float64 throughout, because in float32 the two
-        # remaining terms nearly cancel for frames far from the origin (raw scaling)
-        # and nearby words would swap.
-        x = np.asarray(features, dtype=np.float64)
-        if x.shape[0] <= _CHUNK_FRAMES:
-            return self._nearest(x)
-        # Blocks bound the (frames, n_words) float64 score matrix (16 MB at 200 words).
-        return np.concatenate([self._nearest(x[i:i + _CHUNK_FRAMES])
-                               for i in range(0, x.shape[0], _CHUNK_FRAMES)])
-
-    def _nearest(self, x: NDArray[np.float64]) -> NDArray[np.int32]:
-        z = (x - self._shift64) / self._scale64
-        scores = z @ self._centroids64_t
-        np.subtract(self._half_sq_norms, scores, out=scores)
-        return scores.argmin(axis=1).astype(np.int32, copy=False)
+        check_soft(n_nearest, width, self.n_words, "n_words")
+        return self.kernel.soft(x, int(n_nearest), float(width))
 
     # --------------------------------------------------------------- properties
 
@@ -417,46 +364,23 @@ class Vocabulary:
         self.scale_ = scale
         self.centroids_ = centroids
         self.n_words = int(centroids.shape[0])
-        # float64 copies for the hot path, computed once here rather than per frame.
-        c64 = centroids.astype(np.float64)
-        self._shift64 = shift.astype(np.float64)
-        self._scale64 = scale.astype(np.float64)
-        self._centroids64_t = np.ascontiguousarray(c64.T)
-        self._half_sq_norms = 0.5 * np.einsum("kf,kf->k", c64, c64)
-        # Soft-assignment scale (see transform_soft): median squared half-gap between a
-        # word and its nearest neighbour; 1 for a single word, which has no neighbour.
-        if c64.shape[0] > 1:
-            gaps = 2.0 * (self._half_sq_norms[:, None] + self._half_sq_norms[None, :]) - 2.0 * c64 @ c64.T
-            np.fill_diagonal(gaps, np.inf)
-            tau = float(np.median(np.maximum(gaps.min(axis=1), 0.0))) / 4.0
-        else:
-            tau = 1.0
-        self._soft_tau = tau if tau > 0.0 else 1.0
+        # The nearest-word search (float64 copies for the hot path), made once here.
+        self.kernel = VocabularyKernel(shift, scale, centroids)
 
 
-def _check_soft(n_nearest: object, width: object, max_nearest: int, what: str) -> None:
-    """Validate soft-assignment arguments: ``1 <= n_nearest <= max_nearest`` (``what`` names the bound)."""
-    if (isinstance(n_nearest, bool) or not isinstance(n_nearest, (int, np.integer))
-            or not 1 <= n_nearest <= max_nearest):
-        raise ValueError(f"n_nearest must be an int in [1, {max_nearest}] ({what}); got {n_nearest!r}")
-    if isinstance(width, bool) or not isinstance(width, (int, float, np.number)) or not (
-            np.isfinite(width) and width > 0):
-        raise ValueError(f"width must be finite and > 0; got {width!r}")
+def _distinct_rows(z: NDArray[np.float64], enough: int) -> int:
+    """The number of distinct rows of ``z`` when it is below ``enough``, else some number >= ``enough``.
 
+    A hash of each row's bits is a cheap lower bound (equal rows hash alike; ``-0.0`` is
+    folded into ``0.0`` first, as ``np.unique`` compares values): only a bound below
+    ``enough`` pays for the exact count, a sort of the rows.
 
-def _as_features(features: ArrayLike, name: str, allow_empty: bool = False) -> NDArray[np.float64]:
-    """Validate a feature matrix and return it as float64 (n_frames, n_features)."""
-    x = np.asarray(features)
-    if x.dtype.kind not in "fiu":
-        raise ValueError(f"{name} must be a float array; got dtype {x.dtype}")
-    if x.ndim != 2:
-        raise ValueError(f"{name} must be 2-D (n_frames, n_features); got shape {x.shape}")
-    if x.shape[1] < 1 or (x.shape[0] < 1 and not allow_empty):
-        raise ValueError(f"{name} must hold at least one frame and one feature; got shape {x.shape}")
-    x = x.astype(np.float64, copy=False)
-    if not np.isfinite(x).all():
-        bad = np.argwhere(~np.isfinite(x))[0]
-        raise ValueError(
-            f"{name} must be finite; frame {bad[0]}, feature {bad[1]} is {x[bad[0], bad[1]]}"
-        )
-    return x
+    >>> _distinct_rows(np.array([[0.0, 1.0], [-0.0, 1.0], [2.0, 1.0]]), 3)
+    2
+    """
+    bits = np.ascontiguousarray(z + 0.0).view(np.uint64)
+    odd = np.random.default_rng(0).integers(1, 2**62, size=z.shape[1], dtype=np.uint64) * np.uint64(2) + np.uint64(1)
+    n_hashes = int(np.unique((bits * odd).sum(axis=1, dtype=np.uint64)).size)  # mod 2**64
+    if n_hashes >= enough:
+        return n_hashes
+    return int(np.unique(z, axis=0).shape[0])

@@ -2,10 +2,7 @@
 
 :class:`SlidingWindow` is the ring buffer that says which words enter and leave, and
 :class:`WindowScorer` composes it with an :class:`~motionwords.daemon.engine.scoring.IncrementalScorer`
-and the hop rule deciding when a ranking is due. The incremental cosine lives in
-``scoring.py``, the scoring tables and the top-K ranking in ``scoring_tables.py``; building
-the index and the stop list in ``index.py``, persistence in ``store.py``, match events in
-``matching.py``.
+(fed the entering and leaving words) and the hop rule deciding when a ranking is due.
 """
 
 from __future__ import annotations
@@ -15,27 +12,24 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-# _SMALL, _as_words and _as_weights are the scorer's own fast-path threshold and checks:
-# WindowScorer.push feeds the scorer's private twins directly, so it shares them.
+# The scorer's own fast-path threshold and checks: WindowScorer.push_trusted feeds the
+# scorer's unchecked shift() directly, so it shares them.
 from motionwords.daemon.engine.scoring import (
-    _SMALL,
     RESYNC_EVERY,
+    SMALL_UPDATE,
     IncrementalScorer,
-    _as_weights,
-    _as_words,
+    as_weights,
+    as_word_ids,
 )
 from motionwords.daemon.engine.scoring_tables import ScoringTables, TopK
-from motionwords.protocol.errors import ConfigError
+from motionwords.protocol.errors import ParameterError
+from motionwords.protocol.fields import check_range
 
 __all__ = ["SlidingWindow", "WindowScorer"]
 
 
-def _whole_frames(value: Any, key: str, low: int, high: int | None = None) -> int:
-    ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-    if not ok or value < low or (high is not None and value > high):
-        bounds = f"[{low}, {high}]" if high is not None else f">= {low}"
-        raise ConfigError(f"must be a whole number of frames {bounds}; got {value!r}", key=key)
-    return int(value)
+def _whole(name: str, value: Any, low: int, high: int | None = None) -> int:
+    return int(check_range(name, value, lo=low, hi=high, integer=True, error=ParameterError))
 
 
 class SlidingWindow:
@@ -68,11 +62,8 @@ class SlidingWindow:
     """
 
     def __init__(self, n_frames: int, n_words_per_frame: int = 1) -> None:
-        self.n_frames = _whole_frames(n_frames, "window.window_frames", 1)
-        m = n_words_per_frame
-        if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 1:
-            raise ConfigError(f"must be a whole number of words per frame >= 1; got {m!r}", key="build.soft_words")
-        self.n_words_per_frame = int(m)
+        self.n_frames = _whole("n_frames", n_frames, 1)
+        self.n_words_per_frame = _whole("n_words_per_frame", n_words_per_frame, 1)
         self._buf = np.zeros((self.n_frames, self.n_words_per_frame), dtype=np.intp)
         self._weights = np.ones((self.n_frames, self.n_words_per_frame), dtype=np.float64)
         # True while every slot's weight is 1: pushes then report no weights (None),
@@ -127,7 +118,7 @@ class SlidingWindow:
         new = np.asarray(words)
         if new.size and new.dtype.kind not in "iu":
             raise ValueError(f"words must be an integer array; got {new.dtype} shape {new.shape}")
-        w = None if weights is None else _as_weights(weights, new.reshape(-1).shape if new.ndim == 0
+        w = None if weights is None else as_weights(weights, new.reshape(-1).shape if new.ndim == 0
                                                      else new.shape, "weights")
         rows = self._as_rows(new.astype(np.intp, copy=False), "words")
         out = self._push(rows, None if w is None else w.reshape(rows.shape))
@@ -258,13 +249,13 @@ class WindowScorer:
     def __init__(self, tables: ScoringTables, window_frames: int, hop_frames: int,
                  min_fill_frames: int | None = None, resync_every: int | None = RESYNC_EVERY,
                  n_words_per_frame: int = 1) -> None:
-        self.window = SlidingWindow(window_frames, n_words_per_frame)
-        self.hop_frames = _whole_frames(hop_frames, "window.hop_frames", 1)
+        self.window = SlidingWindow(_whole("window_frames", window_frames, 1), n_words_per_frame)
+        self.hop_frames = _whole("hop_frames", hop_frames, 1)
         n = self.window.n_frames
         if min_fill_frames is None:
             self.min_fill_frames = (n + 1) // 2
         else:
-            self.min_fill_frames = _whole_frames(min_fill_frames, "window.min_fill_frames", 1, n)
+            self.min_fill_frames = _whole("min_fill_frames", min_fill_frames, 1, n)
         # Resync rebuilds from the ring's exact contents, not from the drifting float counts.
         self.scorer = IncrementalScorer(tables, resync_every=resync_every, contents=self.window.contents)
         self._n_pushed = 0
@@ -298,32 +289,34 @@ class WindowScorer:
         weights : float shaped like ``words``, finite and >= 0; or None (1 each)
             Soft-assignment weights (``Vocabulary.transform_soft``).
         """
-        arr = _as_words(words, self.scorer.tables.n_words, "words", max_ndim=2)
+        arr = as_word_ids(words, self.scorer.tables.n_words, "words", max_ndim=2)
         rows = self.window._as_rows(arr, "words")
-        w = None if weights is None else _as_weights(weights, arr.shape, "weights").reshape(rows.shape)
-        self._push(rows, w)
+        w = None if weights is None else as_weights(weights, arr.shape, "weights").reshape(rows.shape)
+        self.push_trusted(rows, w)
 
-    def _push(self, rows: NDArray[np.integer], weights: NDArray[np.floating] | None) -> None:
-        """:meth:`push` without validation: ``rows`` int ``(n, n_words_per_frame)`` valid ids,
-        ``weights`` real, finite, >= 0 and shaped like them, or None (the live path feeds the
-        vocabulary's int32 words and float32 weights straight in)."""
+    def push_trusted(self, rows: NDArray[np.integer], weights: NDArray[np.floating] | None) -> None:
+        """:meth:`push` without validation, for words straight from the vocabulary.
+
+        ``rows`` int ``(n, n_words_per_frame)`` valid ids, ``weights`` real, finite, >= 0
+        and shaped like them, or None (the live path feeds ``WordAssigner.assign``'s int32
+        words and float32 weights straight in).
+        """
         win = self.window
         n_new = rows.shape[0]
         # The small paths go through Python lists, which hold the same numbers whatever the
         # dtype; the bulk path wants the window's own dtypes.
         if weights is None:
-            if win.n_words_per_frame == 1 and win._unit and n_new <= _SMALL and n_new < win.n_frames:
-                self.scorer._update_small(*win._push_small(rows.ravel().tolist()))
+            if win.n_words_per_frame == 1 and win._unit and n_new <= SMALL_UPDATE and n_new < win.n_frames:
+                self.scorer.shift(*win._push_small(rows.ravel().tolist()))
             else:
                 ent, lea, ew, lw = win._push(rows.astype(np.intp, copy=False), None)
-                self.scorer._update(ent.ravel(), lea.ravel(), None, None if lw is None else lw.ravel())
-        elif n_new <= _SMALL and n_new < win.n_frames:
-            ent_l, lea_l, ew_l, lw_l = win._push_small_soft(rows.tolist(), weights.tolist())
-            self.scorer._update_small_soft(ent_l, lea_l, ew_l, lw_l)
+                self.scorer.shift(ent.ravel(), lea.ravel(), None, None if lw is None else lw.ravel())
+        elif n_new <= SMALL_UPDATE and n_new < win.n_frames:
+            self.scorer.shift(*win._push_small_soft(rows.tolist(), weights.tolist()))
         else:
             ent, lea, ew, lw = win._push(rows.astype(np.intp, copy=False), weights.astype(np.float64, copy=False))
             assert ew is not None  # weights went in, so the entering weights come back
-            self.scorer._update(ent.ravel(), lea.ravel(), ew.ravel(), None if lw is None else lw.ravel())
+            self.scorer.shift(ent.ravel(), lea.ravel(), ew.ravel(), None if lw is None else lw.ravel())
         self._n_due += self._n_boundaries(n_new)
         self._n_pushed += n_new
 
@@ -335,7 +328,7 @@ class WindowScorer:
         low = max(old, self.min_fill_frames - 1)
         return new // self.hop_frames - low // self.hop_frames if new > low else 0
 
-    def _due_after(self, n_new: int) -> bool:
+    def due_after(self, n_new: int) -> bool:
         """Whether a ranking would be due after pushing ``n_new`` more frames (nothing changes)."""
         return self._n_due > 0 or self._n_boundaries(n_new) > 0
 

@@ -35,8 +35,8 @@ DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "bandai1"
 
 
 def _load_engine(index: Path):
-    try:  # the loaded index's home (daemon/engine/loaded.py since issue 13)
-        from motionwords.daemon.engine.loaded import Engine
+    try:  # the loaded index's home (daemon/loaded_index.py since issue 13)
+        from motionwords.daemon.loaded_index import Engine
     except ImportError:
         from motionwords.daemon.streams import Engine  # type: ignore[no-redef]
     return Engine.load(index)
@@ -44,7 +44,11 @@ def _load_engine(index: Path):
 
 def _cli(*args: str) -> str:
     cmd = [sys.executable, "-c", "from motionwords.daemon.cli import main; raise SystemExit(main())", *args]
-    return subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"behaviour_hash: motionwords {args[0]} failed (exit {done.returncode}):\n"
+                         f"{done.stderr[-2000:]}")
+    return done.stdout
 
 
 def index_hash(index: Path) -> str:
@@ -54,7 +58,8 @@ def index_hash(index: Path) -> str:
             h.update(name.encode())
             h.update(zf.read(name))
     manifest = json.loads((index / "manifest.json").read_text())
-    h.update(json.dumps([(c.get("file"), c.get("label")) for c in manifest.get("clips", [])]).encode())
+    # Base names: the same files reached through another path (a symlink) hash alike.
+    h.update(json.dumps([(Path(c.get("file", "")).name, c.get("label")) for c in manifest.get("clips", [])]).encode())
     return h.hexdigest()[:16]
 
 

@@ -1,6 +1,6 @@
 """Benchmark (not a test): memory a build's fit needs per million frames, k-means vs MiniBatchKMeans.
 
-Synthetic clips (random 41-D features, 30 s each at 30 Hz) go through ``build.fit_engine`` with
+Synthetic clips (random 41-D features, 30 s each at 30 Hz) go through ``build.fit_library`` with
 the default settings, once on the in-memory path (k-means on a 100,000-frame sample of the
 stacked frames) and once on the archive path (``build.minibatch_above_frames`` below the
 library, MiniBatchKMeans fed clip by clip). The peak of Python-tracked allocations
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from motionwords.daemon.build import fit_engine
+from motionwords.daemon.build import fit_library
 from motionwords.daemon.config import load_config
 from motionwords.daemon.engine.features import N_FEATURES
 
@@ -49,7 +49,7 @@ def main() -> int:
         config = load_config(None, {"build.minibatch_above_frames": threshold}).build
         tracemalloc.start()
         t0 = time.perf_counter()
-        fit_engine(clips, config)
+        fit_library(clips, config)
         seconds = time.perf_counter() - t0
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()

@@ -3,20 +3,25 @@
 1. Parse + FK, one thread, bandai1 (``--library``): per file ``read_bvh`` + ``forward_kinematics``
    against the ceiling ``np.fromstring(sep=" ")`` of the same MOTION text already in memory, in
    the same run (per-file minimum of ``--rounds``), as MB/s and % of the ceiling; then the rig
-   map + resampling + features (``build.clip_features``) of the same clips.
+   map + resampling + features (``parse_files.clip_features``) of the same clips.
 2. Whole builds (``build.build_index``, the process pool of ``build.n_jobs``) for each scale in
    ``--scales``: the library's files copied S times into a temporary folder (each copy gets
    ``k`` trailing newlines so that its sha256, the parse cache's key, differs: symlinks would
    make every copy after the first a cache hit and the "cold" build a cached one), built
    cold (empty ``build.cache_dir`` in /tmp) then again with that parse cache. Each stage
-   is timed: parse + features (the pool), each vocabulary's k-means (``Vocabulary.fit``,
-   timed by wrapping it in this process, where ``fit_engine`` runs), word assignment of the
-   library (``transform``/``transform_soft``), the index fit (``MotionIndex.fit``) and save.
+   is timed: parse + features (the pool's wall time, and the workers' own seconds for parse
+   and for features, summed over files: ``BuildSummary.worker_seconds``), each vocabulary's
+   k-means (``Vocabulary.fit``, timed by wrapping it in this process, where ``fit_library``
+   runs), word assignment of the library (``transform``/``transform_soft``), the index fit
+   (``MotionIndex.fit``) and save. ``--variant NAME:KEY=VALUE,...`` adds builds with other
+   settings, each cold then cached, in the same run (e.g. the fast k-means settings).
 
 Nothing is written in the project: every copy, cache and index lives in a temporary folder.
 
     python tests/bench/bench_build_scaling.py [--scales 1,4] [--rounds 2]
     python tests/bench/bench_build_scaling.py --scales 1,4,16      # the issue's full table
+    python tests/bench/bench_build_scaling.py --scales 1,16 \
+        --variant fast:build.max_fit_frames=20000,build.kmeans_n_init=1   # today's against the fast k-means
 """
 
 from __future__ import annotations
@@ -34,8 +39,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import machine  # noqa: E402
 
-from motionwords.daemon import build  # noqa: E402
-from motionwords.daemon.config import load_config  # noqa: E402
+from motionwords.daemon import build, parse_files  # noqa: E402
+from motionwords.daemon.config import load_config, parse_overrides  # noqa: E402
 from motionwords.daemon.engine import index as index_module  # noqa: E402
 from motionwords.daemon.engine import vocabularies, vocabulary  # noqa: E402
 from motionwords.protocol import rigs  # noqa: E402
@@ -63,8 +68,9 @@ def _timed(name: str, fn):
 
 
 def _instrument() -> None:
-    """Wrap the fit stages (bench only: they run in this process, inside build.fit_engine)."""
+    """Wrap the fit stages (bench only: they run in this process, inside build.fit_library)."""
     vocabulary.Vocabulary.fit = _timed("kmeans", vocabulary.Vocabulary.fit)
+    vocabulary.Vocabulary.transform = _timed("words", vocabulary.Vocabulary.transform)
     vocabularies.VocabularySet.transform = _timed("words", vocabularies.VocabularySet.transform)
     vocabularies.VocabularySet.transform_soft = _timed("words", vocabularies.VocabularySet.transform_soft)
     index_module.MotionIndex.fit = _timed("index", index_module.MotionIndex.fit)
@@ -90,7 +96,7 @@ def parse_ceiling(files: list[Path], rounds: int, rate_hz: float) -> None:
             t2 = time.perf_counter()
             mapping = rigs.map_joints(motion.skeleton.names)
             canonical = rigs.to_y_up(positions[:, mapping.indices], rigs.detect_up_axis(positions[:, mapping.indices]))
-            build.clip_features(canonical.astype(np.float32), motion.frame_time_s, rate_hz)
+            parse_files.clip_features(canonical.astype(np.float32), motion.frame_time_s, rate_hz)
             t3 = time.perf_counter()
             best[i] = np.minimum(best[i], (t1 - t0, t2 - t1, t3 - t2))
             if r == 0:
@@ -118,13 +124,16 @@ def _copies(files: list[Path], scale: int, folder: Path) -> list[Path]:
     return out
 
 
-def _build(paths: list[Path], work: Path, cache: Path, labels: Path | None) -> tuple[float, dict[str, float], object]:
+def _build(paths: list[Path], work: Path, cache: Path, labels: Path | None,
+           sets: dict[str, object]) -> tuple[float, dict[str, float], object]:
     _timings.clear()
-    config = load_config(None, {"build.cache_dir": str(cache)}).build
+    config = load_config(None, {"build.cache_dir": str(cache), **sets}).build
     t0 = time.perf_counter()
     summary = build.build_index(paths, work / "index", config, labels_csv=labels, progress=None)
     wall = time.perf_counter() - t0
-    stages = {"parse+features": summary.seconds["parse+features"]}
+    stages = {"parse+features": summary.seconds["parse+features"],
+              "parse (workers)": summary.worker_seconds.get("parse", 0.0),
+              "features (workers)": summary.worker_seconds.get("features", 0.0)}
     for i, s in enumerate(_timings["kmeans"]):
         stages[f"k-means {i + 1}"] = s
     for name in ("words", "index", "save"):
@@ -136,15 +145,23 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--library", type=Path, default=BANDAI, help="folder of .bvh files (default bandai1)")
     parser.add_argument("--scales", default="1,4", help="library copies to build (e.g. 1,4,16)")
-    parser.add_argument("--rounds", type=int, default=2, help="rounds of the one-thread parse timing")
+    parser.add_argument("--rounds", type=int, default=2, help="rounds of the one-thread parse timing (0: skip it)")
+    parser.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...",
+                        help="also build with these settings (each its own cold + cached builds)")
+    parser.add_argument("--no-default", action="store_true", help="build the variants only")
     args = parser.parse_args(argv)
+    variants: list[tuple[str, dict[str, object]]] = [] if args.no_default else [("default", {})]
+    for spec in args.variant:
+        name, _, pairs = spec.partition(":")
+        variants.append((name, parse_overrides([p for p in pairs.split(",") if p])))
     files = sorted(args.library.glob("*.bvh"))
     if not files:
         print(f"no .bvh files in {args.library}", file=sys.stderr)
         return 1
     labels = args.library / "labels.csv"
     print(machine.describe())
-    parse_ceiling(files, args.rounds, load_config(None, {}).build.rate_hz)
+    if args.rounds:
+        parse_ceiling(files, args.rounds, load_config(None, {}).build.rate_hz)
     _instrument()
     rows = []
     names = ["k-means 1", "k-means 2", "k-means 3"]
@@ -153,19 +170,24 @@ def main(argv: list[str] | None = None) -> int:
             work = Path(tmp)
             paths = _copies(files, scale, work / "lib")
             mb = sum(p.stat().st_size for p in paths) / 1e6
-            for kind in ("cold", "cached"):
-                wall, stages, summary = _build(paths, work, work / "cache", labels if labels.is_file() else None)
-                rows.append((scale, kind, summary.n_clips, summary.n_frames, mb, wall, stages, summary.n_cached))
-                print(f"{scale:2d}x {kind:6s}: {summary.n_clips} clips, {summary.n_frames:,} frames, "
-                      f"{summary.n_cached} from cache, {wall:.1f} s  "
-                      + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()), flush=True)
-    print("\n| library | build | clips | frames | wall s | parse+features s (MB/s of BVH) | "
+            for name, sets in variants:
+                for kind in ("cold", "cached"):
+                    wall, stages, summary = _build(paths, work, work / f"cache-{name}",
+                                                   labels if labels.is_file() else None, sets)
+                    rows.append((scale, name, kind, summary.n_clips, summary.n_frames, mb, wall, stages))
+                    print(f"{scale:2d}x {name} {kind:6s}: {summary.n_clips} clips, {summary.n_frames:,} frames, "
+                          f"{summary.n_cached} from cache, {wall:.1f} s  "
+                          + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()), flush=True)
+                    print("    " + machine.load_note(), flush=True)
+    print("\n| library | settings | build | clips | frames | wall s | parse+features s (MB/s of BVH) | "
+          "parse s (workers) | features s (workers) | "
           + " | ".join(f"{n} s" for n in names) + " | words s | index s | save s | s per 400k frames (target) |")
-    print("|---|---|---|---|---|---|" + "---|" * (len(names) + 4))
-    for scale, kind, n_clips, n_frames, mb, wall, st, _ in rows:
+    print("|---|---|---|---|---|---|---|---|---|" + "---|" * (len(names) + 4))
+    for scale, name, kind, n_clips, n_frames, mb, wall, st in rows:
         pf = st["parse+features"]
         target = TARGET_COLD_S if kind == "cold" else TARGET_CACHED_S
-        print(f"| {scale}x | {kind} | {n_clips:,} | {n_frames:,} | {wall:.1f} | {pf:.1f} ({mb / pf:.0f}) | "
+        print(f"| {scale}x | {name} | {kind} | {n_clips:,} | {n_frames:,} | {wall:.1f} | {pf:.1f} ({mb / pf:.0f}) | "
+              f"{st['parse (workers)']:.1f} | {st['features (workers)']:.1f} | "
               + " | ".join(f"{st.get(n, float('nan')):.1f}" for n in names)
               + f" | {st['words']:.1f} | {st['index']:.1f} | {st['save']:.1f} | "
               f"{wall / n_frames * TARGET_FRAMES:.1f} (<= {target:g}) |")

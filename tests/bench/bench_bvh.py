@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from motionwords.protocol import bvh
+from motionwords.protocol import bvh_hierarchy
 from motionwords.protocol.bvh import read_bvh
 from motionwords.protocol.kinematics import forward_kinematics
 
@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def clear() -> None:
         if args.cold:
-            bvh._parse_hierarchy.cache_clear()  # private on purpose: a bench-only knob
+            bvh_hierarchy.parse_hierarchy.cache_clear()
 
     labels = ("ceiling np.fromstring", "read_bvh", "forward_kinematics", "read_bvh + FK")
     best = np.full((len(files), len(labels)), np.inf)

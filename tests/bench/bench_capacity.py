@@ -14,12 +14,12 @@ sender, the subscriber and the daemon share the machine (2 cores here), so the s
 cost is included. Reuses ``bench_daemon.py``'s index and frame helpers.
 
     python tests/bench/bench_capacity.py [--counts 8,16,32,48,64,96] [--seconds 6]
+    python tests/bench/bench_capacity.py --quick      # 16, 64 and 96 streams, 3 s each
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import tempfile
@@ -31,6 +31,7 @@ import zmq
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_daemon  # noqa: E402
+import machine  # noqa: E402
 
 from motionwords.clients.control import NoAnswer, request  # noqa: E402
 from motionwords.clients.schedule import load_sources  # noqa: E402
@@ -131,13 +132,17 @@ def main() -> int:
     parser.add_argument("--library")
     parser.add_argument("--counts", default="8,16,32,48,64,96")
     parser.add_argument("--seconds", type=float, default=6.0)
+    parser.add_argument("--quick", action="store_true", help="--counts 16,64,96 --seconds 3")
     args = parser.parse_args()
+    if args.quick:
+        args.counts, args.seconds = "16,64,96", 3.0
     counts = [int(c) for c in args.counts.split(",")]
+    print(machine.describe())
+    PORTS.update(zip(("frames", "results", "control"), bench_daemon.free_ports(3)))
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         index = bench_daemon.build(args, work)
-        library = Path(args.library) if args.library else (
-            bench_daemon.BANDAI if bench_daemon.BANDAI.is_dir() else work / "demo")
+        library = bench_daemon.library_dir(args, work)
         sources = load_sources(sorted(library.glob("*.bvh"))[:16])
         ctx = zmq.Context()
         proc = start_daemon(index, sum(counts) + 8)
@@ -163,7 +168,7 @@ def main() -> int:
         print(f"| {n_streams} | {n_streams * 120} | {r['ranks']} | {r['daemon_p50']:.2f} / {r['daemon_p99']:.2f} | "
               f"{r['e2e_p50']:.2f} / {r['e2e_p99']:.2f} | {r['processed']} / {r['sent']} | {r['drops']} | "
               f"{r['loop_core_share']:.2f}, {r['loop_us_per_frame']:.0f} | {'yes' if held else 'no'} |")
-    print("\nload average at the end:", " ".join(f"{x:.1f}" for x in os.getloadavg()))
+    print(machine.load_note() + " (at the end)")
     return 0
 
 

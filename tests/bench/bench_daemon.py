@@ -13,7 +13,10 @@ Starts ``motionwords serve`` as a child process on loopback ports, then:
 
 Usage::
 
-    python tests/bench/bench_daemon.py [--index INDEX | --library DIR] [--seconds 10]
+    python tests/bench/bench_daemon.py [--index INDEX | --library DIR] [--seconds 10] [--quick]
+
+(bench_ingest.py measures all of this and more against the transport ceiling; this older
+script stays for its two quick figures, and its helpers serve the other scripts.)
 
 Without ``--index`` it builds one from ``../shared/data/bandai1`` (or the demo library when
 that is absent). Figures are printed, never asserted: this machine is noisy.
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import socket
 import statistics
 import subprocess
 import sys
@@ -40,8 +44,30 @@ from motionwords.protocol import wire
 from motionwords.protocol.messages import Frame, Rank
 
 ROOT = Path(__file__).resolve().parents[2]
-BANDAI = ROOT.parent / "shared" / "data" / "bandai1"
-PORTS = {"frames": 25770, "results": 25771, "control": 25772}
+
+
+def _bandai() -> Path:
+    """bandai1 beside the repository (../shared/data), else $MOTIONWORDS_DATA, else /work/shared/data."""
+    for base in (ROOT.parent / "shared" / "data", Path(os.environ.get("MOTIONWORDS_DATA", "/nonexistent")),
+                 Path("/work/shared/data")):
+        if (base / "bandai1").is_dir():
+            return base / "bandai1"
+    return ROOT.parent / "shared" / "data" / "bandai1"
+
+
+BANDAI = _bandai()
+PORTS = {"frames": 25770, "results": 25771, "control": 25772}  # main() picks free ones
+
+
+def free_ports(n: int) -> list[int]:
+    """n loopback TCP ports free at the moment (bound, read, closed)."""
+    socks = [socket.socket() for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
 
 
 def build(args, work: Path) -> Path:
@@ -61,6 +87,13 @@ def build(args, work: Path) -> Path:
     build_index([library], index, config.build, labels_csv=labels, progress=None)
     print(f"index built from {library}")
     return index
+
+
+def library_dir(args, work: Path) -> Path:
+    """The clips the streams replay: ``--library``, else bandai1, else the demo library ``build`` wrote."""
+    if args.library:
+        return Path(args.library)
+    return BANDAI if BANDAI.is_dir() else work / "demo"
 
 
 def resample_to_120(source):
@@ -195,11 +228,19 @@ def main() -> None:
     parser.add_argument("--index")
     parser.add_argument("--library")
     parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--quick", action="store_true", help="3 s runs (--seconds 3)")
     args = parser.parse_args()
+    if args.quick:
+        args.seconds = 3.0
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import machine
+
+    print(machine.describe())
+    PORTS.update(zip(("frames", "results", "control"), free_ports(3)))
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         index = build(args, work)
-        library = Path(args.library) if args.library else (BANDAI if BANDAI.is_dir() else work / "demo")
+        library = library_dir(args, work)
         sources = load_sources(sorted(library.glob("*.bvh"))[:16])
         ctx = zmq.Context()
         proc = start_daemon(index, work, max_rate=1e6)
@@ -216,6 +257,7 @@ def main() -> None:
                                              f"(= {1e6 / cpu_us[0]:,.0f} frames/CPU-s), {cpu_us[1]:.1f} in all threads")
             print(f"throughput 16 streams, as fast as taken: {fps:,.0f} frames/s processed{cpu}; "
                   f"drops {drops or 'none'}")
+            print(machine.load_note() + " (at the end)")
         finally:
             proc.terminate()
             proc.wait(10)

@@ -5,9 +5,12 @@ with an index built from ``../shared/data/bandai1`` (``--library``; the demo lib
 absent) or ``--index``, and measures in one run:
 
 1. the transport ceiling: a child process binds a SUB socket with the daemon's options
-   (``RCVHWM``, ``MAXMSGSIZE``) and does nothing but ``recv_multipart`` + ``wire.decode_frame``
-   on the very frames (16 streams, 120 Hz poses) the daemon gets next, sent by the same
-   XPUB/NODROP loop (flow-controlled: nothing dropped); frames/s and CPU us/frame;
+   (``RCVHWM``, ``MAXMSGSIZE``) and does nothing but ``recv_multipart`` + the daemon's frame
+   decoder (``wire.decode_frame``) on the very frames (16 streams, 120 Hz poses) the daemon
+   gets next, sent by the same XPUB/NODROP loop (flow-controlled: nothing dropped); frames/s
+   and CPU us/frame; and the same loop without the decode (``recv_multipart`` alone: what
+   ZeroMQ and one Python process give, the ceiling of any decoder); the ceiling is measured
+   again after the daemon's run and the mean of the two taken (other load drifts);
 2. the daemon's sustained frames/s on the same frames (features, words, scoring, ranking and
    publishing included, counted by its ``status``), its CPU us per frame (``/proc``: the
    service-loop thread and all threads), and both as a share of the ceiling's;
@@ -16,7 +19,7 @@ absent) or ``--index``, and measures in one run:
    of the rank's ``latency_ms`` (daemon clock: frame taken off the socket -> rank encoded) and
    end to end (this process's clock: frame sent -> rank received), processed and dropped;
 4. memory per stream: the daemon's RSS before and after the 64-stream run, / 64;
-5. where the time goes, in this process without sockets: ``wire.decode_frame``,
+5. where the time goes, in this process without sockets (CPU time): ``wire.decode_frame``,
    ``StreamTable.handle_many`` over groups of 16 (one frame of each of 16 streams) and
    ``wire.encode`` of what it returns, us per frame; ``--profile`` adds cProfile's top
    entries of ``handle_many``.
@@ -25,6 +28,10 @@ Everything that depends on this (shared, noisy) machine is also printed as a rat
 figure of the same run. Usage::
 
     python tests/bench/bench_ingest.py [--index INDEX | --library DIR] [--seconds 4] [--profile]
+    python tests/bench/bench_ingest.py --quick     # 2 s latency runs, 3 s throughput: ~1.5 min
+
+Only public names are used; where a refactor moves one (the frame decoder, ``Engine``, the
+frames socket's high-water mark), ``_api()`` below looks in the old and the new place.
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +64,26 @@ from motionwords.protocol.messages import Frame, Rank  # noqa: E402
 
 TARGET_SHARE = 0.30
 TARGET_P99_MS = 2.0
+
+
+def frame_decoder():
+    """The daemon's decoder for its frames socket, ``(parts, limits) -> Frame``."""
+    fn = getattr(wire, "decode_frame", None)
+    return fn if fn is not None else wire.decode
+
+
+def frames_rcvhwm() -> int:
+    """The daemon's frames socket RCVHWM (service.FRAMES_RCVHWM; 20,000 when it moves)."""
+    return int(getattr(service, "FRAMES_RCVHWM", 20_000))
+
+
+def engine_class():
+    """``Engine`` (a loaded index): daemon/loaded_index.py (issue 13) or daemon/streams.py."""
+    try:
+        from motionwords.daemon.loaded_index import Engine
+    except ImportError:
+        from motionwords.daemon.streams import Engine  # type: ignore[no-redef]
+    return Engine
 
 
 def _free_ports(n: int) -> list[int]:
@@ -106,13 +134,14 @@ def start_daemon(index: Path, osc_port: int, max_streams: int) -> subprocess.Pop
 
 # --------------------------------------------------------------------------- ceiling
 
-def ceiling_receiver(endpoint: str, n: int) -> None:
+def ceiling_receiver(endpoint: str, n: int, decode: bool = True) -> None:
     """Child process: bind a SUB like the daemon's frames socket, take n frames, print JSON."""
     limits = Limits()
+    decoder = frame_decoder()
     ctx = zmq.Context()
     sub = ctx.socket(zmq.SUB)
     sub.setsockopt(zmq.LINGER, 0)
-    sub.setsockopt(zmq.RCVHWM, service.FRAMES_RCVHWM)
+    sub.setsockopt(zmq.RCVHWM, frames_rcvhwm())
     sub.setsockopt(zmq.MAXMSGSIZE, 16 * limits.max_message_bytes)
     sub.setsockopt(zmq.SUBSCRIBE, wire.FRAME_TOPIC_PREFIX)
     sub.bind(endpoint)
@@ -129,7 +158,8 @@ def ceiling_receiver(endpoint: str, n: int) -> None:
                 break
             if cpu0 is None:
                 cpu0, wall0 = time.process_time(), time.perf_counter()
-            wire.decode_frame(parts, limits)
+            if decode:
+                decoder(parts, limits)
             got += 1
     cpu, wall = time.process_time() - (cpu0 or 0.0), time.perf_counter() - wall0
     print(json.dumps({"got": got, "cpu_s": cpu, "wall_s": wall}), flush=True)
@@ -154,7 +184,7 @@ def _send_flow_controlled(pub: zmq.Socket, encoded: list[list[list[bytes]]], sec
     return i * len(encoded)
 
 
-def ceiling_run(ctx: zmq.Context, encoded: list[list[list[bytes]]]) -> tuple[float, float]:
+def ceiling_run(ctx: zmq.Context, encoded: list[list[list[bytes]]], decode: bool = True) -> tuple[float, float]:
     """Frames/s and CPU us/frame of the bare receive + decode loop (sender here, receiver a child).
 
     Every frame is sent (flow-controlled); the child times its loop from its first frame to
@@ -162,7 +192,8 @@ def ceiling_run(ctx: zmq.Context, encoded: list[list[list[bytes]]]) -> tuple[flo
     """
     endpoint = f"tcp://127.0.0.1:{_free_ports(1)[0]}"
     n_total = len(encoded) * len(encoded[0])
-    child = subprocess.Popen([sys.executable, __file__, "--ceiling-receiver", endpoint, str(n_total)],
+    child = subprocess.Popen([sys.executable, __file__, "--ceiling-receiver", endpoint, str(n_total),
+                              "1" if decode else "0"],
                              stdout=subprocess.PIPE, text=True)
     try:
         assert child.stdout is not None
@@ -275,18 +306,18 @@ def in_process(index: Path, sources, n_frames: int, profile: bool) -> None:
     """decode / handle_many / encode us per frame, no sockets; cProfile of handle_many."""
     from motionwords.daemon.config import load_config
     from motionwords.daemon.stream_table import StreamTable
-    from motionwords.daemon.streams import Engine
 
-    engine = Engine.load(index)
+    engine = engine_class().load(index)
     config = load_config(None, {"limits.max_streams": 256, "streams.max_frame_rate_hz": 1e6})
     limits = Limits()
     streams = frames_of(sources, 16, n_frames, "prof-")
     encoded = [wire.encode(f) for i in range(n_frames) for f in (s[i] for s in streams)]
     total = len(encoded)
 
-    t0 = time.perf_counter()
-    decoded = [wire.decode_frame(parts, limits) for parts in encoded]
-    decode_us = (time.perf_counter() - t0) / total * 1e6
+    decoder = frame_decoder()
+    t0 = time.process_time()
+    decoded = [decoder(parts, limits) for parts in encoded]
+    decode_us = (time.process_time() - t0) / total * 1e6
     groups = [[(f, 0.0) for f in decoded[i:i + 16]] for i in range(0, total, 16)]
 
     def run(table: StreamTable) -> list:
@@ -298,29 +329,39 @@ def in_process(index: Path, sources, n_frames: int, profile: bool) -> None:
             outs.append(out)
         return outs
 
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     outs = run(StreamTable(engine, config))
-    handle_us = (time.perf_counter() - t0) / total * 1e6
+    handle_us = (time.process_time() - t0) / total * 1e6
     ranks = [r for o in outs for r in o.ranks]
-    t0 = time.perf_counter()
+    # The same frames one at a time (StreamTable.handle): the output must not differ (latency aside).
+    single = StreamTable(engine, config)
+    t0 = time.process_time()
+    one_by_one = [single.handle(f, 0.0) for f in decoded]
+    single_us = (time.process_time() - t0) / total * 1e6
+    identical = ([replace(r, latency_ms=0.0) for r in ranks]
+                 == [replace(r, latency_ms=0.0) for o in one_by_one for r in o.ranks]
+                 and [e for o in outs for e in o.events] == [e for o in one_by_one for e in o.events])
+    t0 = time.process_time()
     for o in outs:
         for r in o.ranks:
             wire.encode(r)
         for e in o.events:
             wire.encode(e)
-    encode_us = (time.perf_counter() - t0) / total * 1e6
-    print(f"\nin process, 16 streams x {n_frames} frames ({total:,} frames, {len(ranks):,} ranks, groups of 16):")
-    print(f"  wire.decode_frame        {decode_us:7.1f} us/frame")
-    print(f"  StreamTable.handle_many  {handle_us:7.1f} us/frame")
+    encode_us = (time.process_time() - t0) / total * 1e6
+    print(f"\nin process, 16 streams x {n_frames} frames ({total:,} frames, {len(ranks):,} ranks, groups of 16), "
+          "process CPU time (steady under other load):")
+    print(f"  {decoder.__name__ + ' (wire)':<24} {decode_us:7.1f} us/frame")
+    print(f"  StreamTable.handle_many  {handle_us:7.1f} us/frame (one frame at a time, StreamTable.handle: "
+          f"{single_us:.1f} us/frame; same ranks and events: {'yes' if identical else 'NO'})")
     print(f"  wire.encode of outputs   {encode_us:7.1f} us/frame")
     print(f"  sum                      {decode_us + handle_us + encode_us:7.1f} us/frame "
           f"(= {1e6 / (decode_us + handle_us + encode_us):,.0f} frames/s on one core, no sockets)")
     datagrams = [osc.frame_bundle(f) for f in decoded[:2000]]
     assembler = osc.OscFrameAssembler(limits)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for d in datagrams:
         assembler.feed(d, source=("127.0.0.1", 1))
-    print(f"  OSC bundle -> Frame      {(time.perf_counter() - t0) / len(datagrams) * 1e6:7.1f} us/frame "
+    print(f"  OSC bundle -> Frame      {(time.process_time() - t0) / len(datagrams) * 1e6:7.1f} us/frame "
           f"(OscFrameAssembler.feed, {len(datagrams[0])} bytes a bundle; the ZeroMQ frame is "
           f"{sum(len(p) for p in encoded[0])} bytes)")
     print(f"  memory per stream        {_stream_bytes(engine, config, sources) / 1024:7.0f} kB "
@@ -369,11 +410,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--transports", default="zmq,osc", help="inputs of the latency runs (zmq, osc)")
     parser.add_argument("--profile", action="store_true", help="cProfile StreamTable.handle_many in process")
     parser.add_argument("--profile-frames", type=int, default=400, help="frames per stream in process")
-    parser.add_argument("--ceiling-receiver", nargs=2, metavar=("ENDPOINT", "N"), help=argparse.SUPPRESS)
+    parser.add_argument("--quick", action="store_true",
+                        help="2 s latency runs, 3 s throughput, 200 frames per stream in process")
+    parser.add_argument("--ceiling-receiver", nargs=3, metavar=("ENDPOINT", "N", "DECODE"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.ceiling_receiver:
-        ceiling_receiver(args.ceiling_receiver[0], int(args.ceiling_receiver[1]))
+        ceiling_receiver(args.ceiling_receiver[0], int(args.ceiling_receiver[1]), args.ceiling_receiver[2] == "1")
         return 0
+    if args.quick:
+        args.seconds, args.throughput_seconds, args.profile_frames = 2.0, 3.0, 200
     counts = [int(c) for c in args.streams.split(",")]
     print(machine.describe())
     frames_port, results_port, control_port, osc_port = _free_ports(4)
@@ -381,21 +426,27 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         index = bench_daemon.build(args, work)
-        library = Path(args.library) if args.library else (
-            bench_daemon.BANDAI if bench_daemon.BANDAI.is_dir() else work / "demo")
+        library = bench_daemon.library_dir(args, work)
         sources = load_sources(sorted(library.glob("*.bvh"))[:16])
         ctx = zmq.Context()
         n_tp = int(args.throughput_seconds * 120 * 8)
         tp_frames = [[wire.encode(f) for f in s] for s in frames_of(sources, 16, n_tp, "tp-")]
+        recv_fps, recv_cpu = ceiling_run(ctx, tp_frames, decode=False)
         ceiling_fps, ceiling_cpu = ceiling_run(ctx, tp_frames)
-        print(f"\ntransport ceiling (SUB recv + wire.decode_frame, 16 streams, same sender): "
-              f"{ceiling_fps:,.0f} frames/s, {ceiling_cpu:.1f} us CPU/frame", flush=True)
+        print(f"\ntransport ceiling (SUB recv + {frame_decoder().__name__}, 16 streams, same sender): "
+              f"{ceiling_fps:,.0f} frames/s, {ceiling_cpu:.1f} us CPU/frame; receive alone (no decode) "
+              f"{recv_fps:,.0f} frames/s, {recv_cpu:.1f} us CPU/frame", flush=True)
         proc = start_daemon(index, osc_port, max_streams=4 * max(counts) + 64)
         rows = []
         try:
             rss0 = machine.rss_mb(proc.pid)
             fps, drops, cpu_us = bench_daemon.throughput_run(ctx, tp_frames, args.throughput_seconds, proc.pid)
             loop_cpu, all_cpu = cpu_us if cpu_us else (float("nan"), float("nan"))
+            # The ceiling again after the daemon's run: other load drifts, the mean of the two is the ceiling.
+            c2_fps, c2_cpu = ceiling_run(ctx, tp_frames)
+            print(f"transport ceiling again after the daemon's run: {c2_fps:,.0f} frames/s, {c2_cpu:.1f} us CPU/frame "
+                  f"(the ceiling below is the mean of the two)")
+            ceiling_fps, ceiling_cpu = (ceiling_fps + c2_fps) / 2, (ceiling_cpu + c2_cpu) / 2
             print(f"daemon, 16 streams as fast as taken: {fps:,.0f} frames/s = {fps / ceiling_fps:.1%} of the "
                   f"ceiling (target >= {TARGET_SHARE:.0%}); CPU {loop_cpu:.1f} us/frame service loop, "
                   f"{all_cpu:.1f} all threads = {ceiling_cpu / all_cpu:.1%} of the ceiling's CPU rate; "
@@ -422,9 +473,12 @@ def main(argv: list[str] | None = None) -> int:
         in_process(index, sources, args.profile_frames, args.profile)
     print("\n| figure | measured | target |")
     print("|---|---|---|")
-    print(f"| transport ceiling (bare SUB receive + decode) | {ceiling_fps:,.0f} frames/s, {ceiling_cpu:.1f} us CPU/frame | |")
-    print(f"| daemon sustained, 16 streams | {fps:,.0f} frames/s = **{fps / ceiling_fps:.1%}** of the ceiling | "
-          f">= {TARGET_SHARE:.0%} |")
+    print(f"| transport ceiling (bare SUB receive + decode, mean of 2 runs) | {ceiling_fps:,.0f} frames/s, "
+          f"{ceiling_cpu:.1f} us CPU/frame | |")
+    print(f"| receive alone (no decode), same sender | {recv_fps:,.0f} frames/s, {recv_cpu:.1f} us CPU/frame; "
+          f"daemon = {fps / recv_fps:.1%} of it | |")
+    print(f"| daemon sustained, 16 streams | {fps:,.0f} frames/s = **{fps / ceiling_fps:.1%}** of the ceiling; "
+          f"by CPU per frame (less moved by other load) {ceiling_cpu / all_cpu:.1%} | >= {TARGET_SHARE:.0%} |")
     print(f"| daemon CPU per frame | {loop_cpu:.1f} us service loop, {all_cpu:.1f} us all threads "
           f"({all_cpu / ceiling_cpu:.1f}x the ceiling's) | |")
     for transport, n_streams, r in rows:

@@ -134,11 +134,11 @@ def _clip_max_variants(tables: ScoringTables, n_calls: int) -> dict[str, float]:
 
     def full() -> None:
         for _ in range(n_calls):
-            scoring_tables._clip_best(tables, scores)
+            scoring_tables.clip_best(tables, scores)
 
     return {name: _best_of(fn) / n_calls * 1e6 for name, fn in
             (("maximum.at (max only)", at), ("gather + reduceat (max only)", reduceat),
-             ("_clip_best (max + argmax)", full))}
+             ("clip_best (max + argmax)", full))}
 
 
 def _gather(tables: ScoringTables, words: np.ndarray, deltas: np.ndarray, dot: np.ndarray, use_add_at: bool) -> None:
@@ -193,7 +193,7 @@ def _batch_vs_loop(tables: ScoringTables, n_streams: int, n_frames: int) -> tupl
     def loop() -> None:
         for e_row, l_row in zip(enter_l, leave_l):
             for s, e, l in zip(scorers, e_row, l_row):
-                s._update_small([e], [l])
+                s.shift([e], [l])
 
     dots = np.zeros((n_streams, tables.n_docs))
     flat = dots.reshape(-1)

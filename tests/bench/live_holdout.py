@@ -13,6 +13,10 @@ machine goes; also reports the speed-up over real time) and ``--mode daemon`` (`
 serve`` in a child process, all held-out clips replayed in parallel at real-time rate over
 ZeroMQ, results read by the monitor client).
 
+``--set rerank.method='"order"' --set rerank.live=true`` also writes the order re-ranker's
+file beside each index (``engine/order_store.py``), and the live window re-orders each hop's
+candidates by it (``engine/order_live.py``).
+
 Usage::
 
     python tests/bench/live_holdout.py [--mode inprocess|daemon] [--styles a,b] [--set key=value ...]
@@ -27,7 +31,7 @@ import tempfile
 import threading
 import time
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from motionwords.clients import tagger
@@ -35,11 +39,13 @@ from motionwords.clients.control import NoAnswer, request
 from motionwords.clients.monitor import Monitor
 from motionwords.clients.replay import Replayer
 from motionwords.clients.schedule import load_sources
-from motionwords.daemon.build import fit_engine, load_clips, read_labels
+from motionwords.daemon.build import fit_library, load_clips, read_labels
 from motionwords.daemon.config import config_to_dict, load_config, parse_overrides
 from motionwords.daemon.engine.features import FEATURE_NAMES
+from motionwords.daemon.loaded_index import Engine
+from motionwords.daemon.engine.order import OrderReranker
+from motionwords.daemon.engine.order_store import save_order
 from motionwords.daemon.engine.store import save_index
-from motionwords.daemon.streams import Engine
 from motionwords.protocol.messages import Event, Rank
 
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "bandai1"
@@ -70,6 +76,11 @@ class Tally:
         self.duration_s += duration_s
         self.right_s += sum(t.end_s - t.start_s for t in tags if t.label == label)
 
+    def merge(self, other: Tally) -> None:
+        for k in ("n_ranks", "n_ranks_right", "n_starts", "n_starts_right", "n_clips", "n_clips_found",
+                  "duration_s", "right_s", "wall_s"):
+            setattr(self, k, getattr(self, k) + getattr(other, k))
+
     def row(self) -> dict:
         def div(a, b):
             return a / b if b else float("nan")
@@ -80,18 +91,31 @@ class Tally:
                 "n_clips": self.n_clips, "n_ranks": self.n_ranks, "n_starts": self.n_starts}
 
 
+def _print_row(name: str, tally: Tally, extra: bool = False) -> None:
+    r = tally.row()
+    more = f"   ({r['n_ranks']} ranks, {r['n_starts']} starts)" if extra else (
+        f"   counts {tally.n_ranks_right}/{r['n_ranks']} {tally.n_starts_right}/{r['n_starts']} "
+        f"{tally.n_clips_found}/{r['n_clips']}")
+    print(f"{name:<14} {r['window_acc']:8.3f} {r['event_precision']:8.3f} {r['event_recall']:8.3f} "
+          f"{r['time_share']:6.3f} {r['n_clips']:6d}{more}", flush=True)
+
+
 def build_holdout_index(clips, style: str, config, out: Path) -> list:
     """Index the other styles; return the held-out clips whose label the library knows."""
     library = [c for c in clips if c.meta.get("style") != style]
-    vocabulary, index, _ = fit_engine(library, config.build)
+    vocabulary, index, _ = fit_library(library, config.build)
     save_index(out, vocabulary, index, feature_names=list(FEATURE_NAMES),
                clips=[c.describe(config.build.rate_hz) for c in library], config=config_to_dict(config.build))
+    if config.rerank.method == "order":  # the order re-ranker's file beside the index (order.py)
+        save_order(out, OrderReranker(config.rerank, config.build.rate_hz).fit([c.features for c in library]))
     known = {c.label for c in library}
     return [c for c in clips if c.meta.get("style") == style and c.label in known]
 
 
-def run_inprocess(index: Path, sources, labels, config, tally: Tally) -> None:
+def run_inprocess(index: Path, sources, labels, config, tally: Tally, order: bool = True) -> None:
     engine = Engine.load(index)
+    if not order:  # the same index without its order re-ranker (order.npz)
+        engine = replace(engine, order=None)
     for source in sources:
         t0 = time.perf_counter()
         ranks, events = tagger.stream_in_process(source, engine, config)
@@ -164,6 +188,8 @@ def main() -> None:
     parser.add_argument("--mode", choices=("inprocess", "daemon"), default="inprocess")
     parser.add_argument("--styles", help="comma-separated held-out styles (default: every style)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--compare-order", action="store_true", help="inprocess, with rerank.method "
+                        "\"order\": also stream every style without the re-ranker (same indexes), 2nd line")
     args = parser.parse_args()
     data = Path(args.data)
     if not data.is_dir():
@@ -172,7 +198,8 @@ def main() -> None:
     labels_csv = read_labels(data / "labels.csv")
     clips, failures = load_clips(sorted(data.glob("*.bvh")), config.build, labels=labels_csv, progress=None)
     styles = args.styles.split(",") if args.styles else sorted({c.meta["style"] for c in clips})
-    total = Tally()
+    total, plain = Tally(), Tally()
+    compare = args.compare_order and args.mode == "inprocess" and config.rerank.method == "order"
     print(f"{'style':<14} {'win acc':>8} {'ev prec':>8} {'ev rec':>8} {'time':>6} {'clips':>6}")
     with tempfile.TemporaryDirectory() as tmp:
         for style in styles:
@@ -181,22 +208,19 @@ def main() -> None:
             files = [c.file for c in held]
             sources = load_sources(files)
             labels = {s.stream: c.label for s, c in zip(sources, held)}
-            tally = Tally()
+            tally, tally_plain = Tally(), Tally()
             if args.mode == "inprocess":
                 run_inprocess(work / "index", sources, labels, config, tally)
+                if compare:
+                    run_inprocess(work / "index", sources, labels, config, tally_plain, order=False)
             else:
                 run_daemon(work / "index", sources, labels, args.overrides, work, tally)
-            r = tally.row()
-            print(f"{style:<14} {r['window_acc']:8.3f} {r['event_precision']:8.3f} {r['event_recall']:8.3f} "
-                  f"{r['time_share']:6.3f} {r['n_clips']:6d}", flush=True)
-            for k in ("n_ranks", "n_ranks_right", "n_starts", "n_starts_right", "n_clips", "n_clips_found"):
-                setattr(total, k, getattr(total, k) + getattr(tally, k))
-            total.duration_s += tally.duration_s
-            total.right_s += tally.right_s
-            total.wall_s += tally.wall_s
-    r = total.row()
-    print(f"{'ALL':<14} {r['window_acc']:8.3f} {r['event_precision']:8.3f} {r['event_recall']:8.3f} "
-          f"{r['time_share']:6.3f} {r['n_clips']:6d}   ({r['n_ranks']} ranks, {r['n_starts']} starts)")
+            for name, one, acc in ((style, tally, total), ("  no order", tally_plain, plain))[: 1 + compare]:
+                _print_row(name, one)
+                acc.merge(one)
+    _print_row("ALL", total, extra=True)
+    if compare:
+        _print_row("ALL no order", plain, extra=True)
     print(f"motion {total.duration_s:.1f} s processed in {total.wall_s:.1f} s wall "
           f"({total.duration_s / total.wall_s:.1f}x real time, mode {args.mode})")
 

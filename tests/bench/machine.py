@@ -69,9 +69,10 @@ def describe() -> str:
 def rss_mb(pid: int | str = "self") -> float:
     """Resident set size of process ``pid`` in MB (Linux ``/proc``; NaN elsewhere)."""
     try:
-        for line in open(f"/proc/{pid}/status"):
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
+        with open(f"/proc/{pid}/status") as status:
+            for line in status:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
     except OSError:
         pass
     return float("nan")

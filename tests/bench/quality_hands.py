@@ -29,8 +29,8 @@ from cross_corpus import Model, load, ranking  # noqa: E402
 
 from motionwords.clients import synth  # noqa: E402
 from motionwords.clients.retrieval_metrics import average_precision, precision_at_k  # noqa: E402
-from motionwords.daemon.build import clip_features  # noqa: E402
 from motionwords.daemon.config import load_config, parse_overrides  # noqa: E402
+from motionwords.daemon.parse_files import clip_features  # noqa: E402
 from motionwords.protocol import rigs  # noqa: E402
 from motionwords.protocol.kinematics import forward_kinematics  # noqa: E402
 

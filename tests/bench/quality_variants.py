@@ -5,7 +5,7 @@ It reproduces the rows of the README's "Quality / What was tried" table that are
 re-ranking of the vector-space top K, run-length word bigrams as an extra block of words,
 and summed cosines of separately indexed vocabularies (the design the shipped
 ``VocabularySet``, one index over every block's words, replaced). Each dataset is fitted
-once per fold with the project's own ``fit_engine``; every variant then ranks the library
+once per fold with the project's own ``fit_library``; every variant then ranks the library
 for every query of that fit (plus the extra fits a variant needs), and MAP and P@10 come
 from ``motionwords.clients.retrieval_metrics``. Queries are the clips whose label has at
 least 3 clips, left out of their own ranking (``--holdout COLUMN`` instead holds out each
@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from motionwords.clients.evaluate import _decimate
+from motionwords.clients.eval_dtw import decimate
 from motionwords.clients.retrieval_metrics import average_precision, precision_at_k
-from motionwords.daemon.build import ClipData, fit_engine, load_clips, read_labels, vocabulary_blocks, word_counts
+from motionwords.daemon.build import ClipData, fit_library, load_clips, read_labels, vocabulary_blocks, word_counts
 from motionwords.daemon.config import BuildConfig, load_config, parse_overrides
 from motionwords.daemon.engine.documents import make_documents
 from motionwords.daemon.engine.dtw import dtw_matrix
@@ -152,7 +152,7 @@ class FoldModel:
 
     def __init__(self, library: list[ClipData], config: BuildConfig) -> None:
         self.library, self.config = library, config
-        self.vocabulary, self.index, _ = fit_engine(library, config)
+        self.vocabulary, self.index, _ = fit_library(library, config)
         self.documents, self.idf = dense_documents(self.index), query_idf(self.index)
         doc_clip = np.asarray(self.index.doc_clip_)
         # Every clip has its whole-clip document, so each clip is one group of the sort.
@@ -170,7 +170,7 @@ class FoldModel:
 
     def frame_words(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each frame's words and weights, (n_frames, m) int32 and float32, as ``word_counts`` counts them."""
-        if self.config.soft_words > 1 or not self.vocabulary.is_plain:
+        if self.vocabulary.uses_weighted_words(self.config.soft_words):
             return self.vocabulary.transform_soft(features, self.config.soft_words, self.config.soft_width)
         words = self.vocabulary.transform(features)
         return words, np.ones(words.shape, dtype=np.float32)
@@ -219,7 +219,7 @@ class FoldModel:
             shift, scale = frames.mean(axis=0), np.maximum(frames.std(axis=0), 1e-3)
 
             def prepare(features: np.ndarray) -> np.ndarray:
-                return _decimate((np.asarray(features, dtype=np.float64) - shift) / scale, step)
+                return decimate((np.asarray(features, dtype=np.float64) - shift) / scale, step)
 
             self._extras[key] = ([prepare(c.features) for c in self.library], prepare)
         return self._extras[key]

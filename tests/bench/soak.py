@@ -361,7 +361,8 @@ def main(argv: list[str] | None = None) -> int:
         alive = daemon.alive()
         code = daemon.stop()
         garbage.close()
-        print(f"\nsoak done: {sum(faults.values())} faults ({', '.join(f'{k} {v}' for k, v in sorted(faults.items()))})")
+        by_kind = ", ".join(f"{k} {v}" for k, v in sorted(faults.items()))
+        print(f"\nsoak done: {sum(faults.values())} faults ({by_kind})")
         print(f"daemon: alive to the end {alive}, exit code on SIGTERM {code}; frames in {status['frames_in']}, "
               f"rankings out {status['frames_out']}, rankings received {results.n_ranks_total}, "
               f"events received {results.n_events_total}; reloads answered wrongly {dict(reload_failures) or 0}")

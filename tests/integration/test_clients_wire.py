@@ -142,7 +142,7 @@ def test_replay_cli_fast_loop_drop_keeps_seq_gaps(ctx, two_files, capsys):
     args = parser.parse_args([str(p) for p in two_files] + [
         "--endpoint", endpoint, "--fast", "--loop", "--duration-s", "0.6", "--drop", "0.3", "--seed", "2",
         "--stream", "perf", "--connect-wait-s", str(TIMEOUT_S)])
-    thread, out = _in_thread(replay.main, args)
+    thread, out = _in_thread(replay.run, args)
     seqs, deadline = defaultdict(list), time.monotonic() + TIMEOUT_S
 
     def receive(poll_ms: int) -> None:
@@ -247,7 +247,7 @@ OTHER = Event("s2", "start", event_id=8, clip=1, name="run_1", label=None, score
 
 
 def _run_monitor(ctx, monkeypatch, control: str, flags: list[str], messages, until_lines: int):
-    """Run monitor.main in a thread against a test PUB, publishing ``messages`` round-robin
+    """Run monitor.run in a thread against a test PUB, publishing ``messages`` round-robin
     until the monitor has printed ``until_lines`` lines and returned."""
     pub, endpoint = _bound(ctx, zmq.PUB)
     stdout = _Lines()
@@ -256,7 +256,7 @@ def _run_monitor(ctx, monkeypatch, control: str, flags: list[str], messages, unt
     monitor.add_arguments(parser)
     base = ["--endpoint", endpoint, "--control", control, "--duration-s", str(TIMEOUT_S)]
     args = parser.parse_args(base + flags)
-    thread, out = _in_thread(monitor.main, args)
+    thread, out = _in_thread(monitor.run, args)
     deadline, i = time.monotonic() + TIMEOUT_S, 0
     while thread.is_alive() and time.monotonic() < deadline:
         pub.send_multipart(wire.encode(messages[i % len(messages)]))
@@ -321,20 +321,18 @@ def _free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
-def test_monitor_without_daemon_says_so_and_exits_2(capsys):
+def test_monitor_without_daemon_says_so_in_one_line_and_exits_1(capsys):
     control = f"tcp://127.0.0.1:{_free_tcp_port()}"  # nothing listens there
-    parser = argparse.ArgumentParser()
-    monitor.add_arguments(parser)
-    code = monitor.main(parser.parse_args(["--control", control, "--ping-timeout-ms", "200", "--json"]))
+    code = monitor.main(["--control", control, "--ping-timeout-ms", "200", "--json"])
     err = capsys.readouterr()
-    assert code == 2 and err.out == ""
-    assert control in err.err and "no daemon answered" in err.err
+    assert code == 1 and err.out == ""  # the job failed (exit 1), not a usage error (2)
+    lines = err.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("motionwords monitor: error: ")
+    assert control in lines[0] and "no daemon answered" in lines[0] and "200 ms" in lines[0]
 
 
-def test_replay_with_control_and_no_daemon_exits_2(two_files, capsys):
+def test_replay_with_control_and_no_daemon_exits_1(two_files, capsys):
     control = f"tcp://127.0.0.1:{_free_tcp_port()}"
-    parser = argparse.ArgumentParser()
-    replay.add_arguments(parser)
-    args = parser.parse_args([str(two_files[0]), "--control", control, "--ping-timeout-ms", "200"])
-    code = replay.main(args)
-    assert code == 2 and control in capsys.readouterr().err
+    code = replay.main([str(two_files[0]), "--control", control, "--ping-timeout-ms", "200"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and len(err) == 1 and control in err[0] and "Traceback" not in err[0]

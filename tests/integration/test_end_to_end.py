@@ -16,7 +16,7 @@ import pytest
 from motionwords.clients import synth, tagger
 from motionwords.clients.replay import Replayer
 from motionwords.clients.schedule import load_sources
-from motionwords.daemon.streams import Engine
+from motionwords.daemon.loaded_index import Engine
 from motionwords.protocol.bvh import write_bvh
 
 pytestmark = pytest.mark.integration

@@ -64,7 +64,8 @@ def _run(daemon: DaemonProcess, streams: dict[str, list[Frame]], rate: float) ->
     ctx = zmq.Context()
     collector = Collector(ctx, daemon.endpoint("results"))
     collector.start()
-    senders = [PacedSender(ctx, daemon.endpoint("frames"), iter(frames), rate, name) for name, frames in streams.items()]
+    senders = [PacedSender(ctx, daemon.endpoint("frames"), iter(frames), rate, name)
+               for name, frames in streams.items()]
     try:
         for s in senders:
             s.start()

@@ -20,8 +20,10 @@ import pytest
 
 pytestmark = pytest.mark.integration
 
-_LIMITED = ("import resource, runpy, sys; lim = int(sys.argv[1]); resource.setrlimit(resource.RLIMIT_FSIZE, (lim, lim)); "
-            "sys.argv = ['motionwords'] + sys.argv[2:]; runpy.run_module('motionwords.daemon.cli', run_name='__main__')")
+_LIMITED = ("import resource, runpy, sys; lim = int(sys.argv[1]); "
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (lim, lim)); "
+            "sys.argv = ['motionwords'] + sys.argv[2:]; "
+            "runpy.run_module('motionwords.daemon.cli', run_name='__main__')")
 
 
 def _motionwords(*args: str, fsize: int | None = None, timeout: float = 300) -> subprocess.CompletedProcess:

@@ -77,7 +77,8 @@ def test_stalled_subscribers_cost_bounded_memory_and_others_keep_real_time(demo_
             if (good.n_bytes - bytes0) / 1024 >= VOLUME_FACTOR * allowed_kb or time.monotonic() > deadline:
                 break
         volume_kb = (good.n_bytes - bytes0) / 1024
-        assert daemon.ctl("ping", timeout_ms=10_000).ok  # never blocked by its subscribers (a blocked one never answers)
+        # Never blocked by its subscribers (a blocked one never answers).
+        assert daemon.ctl("ping", timeout_ms=10_000).ok
         stop.set()
         flood.join(10)
 

@@ -48,8 +48,9 @@ def test_restarted_daemon_resumes_a_running_replay(demo_index, demo_library, dae
         while sub.poll(200):  # what the first daemon published before it stopped
             sub.recv_multipart()
         # Same endpoints, a new process-like start: the sender's and subscriber's sockets reconnect by themselves.
-        config = daemon_tools.config(osc_port, **{"zmq.frames": endpoints["frames"], "zmq.results": endpoints["results"],
-                                              "zmq.control": endpoints["control"]})
+        config = daemon_tools.config(osc_port, **{"zmq.frames": endpoints["frames"],
+                                                  "zmq.results": endpoints["results"],
+                                                  "zmq.control": endpoints["control"]})
         t_restart = time.monotonic()
         second, thread = daemon_tools.start(demo_index, config, ctx)
         after = _first_rank(sub, "performer", 10.0)

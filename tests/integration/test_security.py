@@ -42,7 +42,8 @@ def curve_daemon(daemon_factory, tmp_path):
     (keys / "clients" / "alice.key").write_text(allowed_pub.read_text())
     _, stranger_secret = security.write_key_pair(tmp_path / "mallory", "mallory")
     server_key = keys / "server.key"
-    return daemon, CurveClient.from_files(server_key, allowed_secret), CurveClient.from_files(server_key, stranger_secret)
+    return (daemon, CurveClient.from_files(server_key, allowed_secret),
+            CurveClient.from_files(server_key, stranger_secret))
 
 
 def test_curve_daemon_made_its_key_pair_owner_only(curve_daemon, tmp_path):

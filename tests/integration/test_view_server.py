@@ -207,13 +207,13 @@ def test_without_a_daemon_the_feed_says_why(view_factory):
 def test_cli_refuses_a_bad_or_busy_listen_address(capsys):
     from motionwords.daemon.cli import main
 
-    assert main(["view", "--listen", "nowhere"]) == 2
-    assert "--listen must be HOST:PORT, got 'nowhere'" in capsys.readouterr().err
+    assert main(["view", "--listen", "nowhere"]) == 2  # a usage error
+    assert "--listen must be HOST:PORT with a port in 0..65535, got 'nowhere'" in capsys.readouterr().err
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
         assert main(["view", "--listen", f"127.0.0.1:{port}", "--results", "tcp://127.0.0.1:1",
-                     "--control", "tcp://127.0.0.1:1"]) == 2
+                     "--control", "tcp://127.0.0.1:1"]) == 1  # the job failed, as serve's busy port
     err = capsys.readouterr().err
     assert f"cannot serve the page on 127.0.0.1:{port}" in err and "pick another with --listen" in err

@@ -1,4 +1,4 @@
-"""Archive-scale vocabulary (``cluster.fit_vocabulary_streaming``) and the switch in ``fit_engine``.
+"""Archive-scale vocabulary (``vocabulary_fit.fit_vocabulary_streaming``) and the switch in ``fit_library``.
 
 Beyond ``build.minibatch_above_frames`` the vocabularies come from MiniBatchKMeans fed one
 chunk at a time; below it (today's libraries) the in-memory k-means runs exactly as before.
@@ -11,8 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from motionwords.daemon import build, cluster
+from motionwords.daemon import build
 from motionwords.daemon.config import load_config
+from motionwords.daemon.engine import vocabulary_fit
 from motionwords.daemon.engine.features import N_FEATURES
 from motionwords.daemon.engine.vocabularies import Block
 
@@ -31,7 +32,7 @@ def test_streaming_statistics_match_the_whole_set_and_blobs_are_found():
     x, which = x[order], which[order]
     chunks = np.array_split(x, 7)
     weights = np.array([1.0, 2.0, 0.5])
-    vocab = cluster.fit_vocabulary_streaming(lambda: iter(chunks), [Block("all", (0, 1, 2))], [4],
+    vocab = vocabulary_fit.fit_vocabulary_streaming(lambda: iter(chunks), [Block("all", (0, 1, 2))], [4],
                                              column_weights=[weights], seed=0, batch_frames=256)
     (v,) = vocab.vocabularies
     np.testing.assert_allclose(v.shift_, x.mean(axis=0).astype(np.float32), rtol=1e-5, atol=1e-6)
@@ -47,7 +48,7 @@ def test_streaming_needs_frames():
     from motionwords.protocol.errors import MotionwordsError
 
     with pytest.raises(MotionwordsError, match="no frames"):
-        cluster.fit_vocabulary_streaming(lambda: iter([]), [Block("all", (0,))], [2], column_weights=[None])
+        vocabulary_fit.fit_vocabulary_streaming(lambda: iter([]), [Block("all", (0,))], [2], column_weights=[None])
 
 
 @dataclass
@@ -64,17 +65,17 @@ def _clips(n_clips: int = 6, n_frames: int = 90) -> list[_Clip]:
     return [_Clip(rng.normal(size=(n_frames, N_FEATURES)).astype(np.float32)) for _ in range(n_clips)]
 
 
-def test_fit_engine_switches_to_minibatch_only_beyond_the_threshold(monkeypatch):
+def test_fit_library_switches_to_minibatch_only_beyond_the_threshold(monkeypatch):
     clips = _clips()
     small = load_config(None, {"build.n_words": 16, "build.limb_words": 16, "build.root_words": 8}).build
     calls = []
-    real = cluster.fit_vocabulary_streaming
-    monkeypatch.setattr(cluster, "fit_vocabulary_streaming", lambda *a, **k: calls.append(1) or real(*a, **k))
-    build.fit_engine(clips, small)  # 540 frames, far below the default 5,000,000
+    real = vocabulary_fit.fit_vocabulary_streaming
+    monkeypatch.setattr(vocabulary_fit, "fit_vocabulary_streaming", lambda *a, **k: calls.append(1) or real(*a, **k))
+    build.fit_library(clips, small)  # 540 frames, far below the default 5,000,000
     assert calls == []
     archive = load_config(None, {"build.n_words": 16, "build.limb_words": 16, "build.root_words": 8,
                                  "build.minibatch_above_frames": 500}).build
-    vocabulary, index, clip_words = build.fit_engine(clips, archive)
+    vocabulary, index, clip_words = build.fit_library(clips, archive)
     assert calls == [1]
     assert vocabulary.n_words == 16 + 16 + 8 and index.n_clips_ == len(clips)
     assert all(w.shape == (90,) and 0 <= w.min() and w.max() < 16 for w in clip_words)

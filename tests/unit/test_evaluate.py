@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from motionwords.clients import evaluate as ev
+from motionwords.clients.eval_dtw import decimate
 from motionwords.clients.evaluate import (
     average_precision,
     category_means,
@@ -21,7 +22,7 @@ from motionwords.clients.evaluate import (
     precision_recall,
     top_k_error_matrix,
 )
-from motionwords.daemon.build import fit_engine
+from motionwords.daemon.build import fit_library
 from motionwords.daemon.config import BuildConfig
 from motionwords.daemon.engine.features import N_FEATURES
 
@@ -189,8 +190,8 @@ def test_dtw_leave_one_out_separates_categories(clips):
 def test_decimate_averages_runs_of_frames():
     x = np.arange(10, dtype=np.float64)[:, None]
     # Runs of 4: mean(0..3) = 1.5, mean(4..7) = 5.5, mean(8, 9) = 8.5.
-    np.testing.assert_allclose(ev._decimate(x, 4)[:, 0], [1.5, 5.5, 8.5])
-    assert ev._decimate(x, 1) is not None and ev._decimate(x, 1).shape == (10, 1)
+    np.testing.assert_allclose(decimate(x, 4)[:, 0], [1.5, 5.5, 8.5])
+    assert decimate(x, 1) is not None and decimate(x, 1).shape == (10, 1)
 
 
 def test_report_json_and_plots(clips, vsm_loo, tmp_path):
@@ -208,21 +209,33 @@ def test_report_json_and_plots(clips, vsm_loo, tmp_path):
     assert all((tmp_path / "plots" / name).stat().st_size > 1000 for name in ("pr_curves.png", "error_matrix.png"))
 
 
-def test_main_reports_usage_errors_with_exit_2(tmp_path, capsys):
-    assert ev.main([str(tmp_path / "missing")]) == 2
-    assert "not a folder" in capsys.readouterr().err
-    assert ev.main([str(tmp_path)]) == 2  # no labels.csv
-    assert "labels CSV" in capsys.readouterr().err
+def test_main_exits_1_when_the_evaluation_cannot_run_and_2_on_usage_errors(tmp_path, capsys):
+    def one_line() -> str:
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("motionwords eval: ") and "Traceback" not in err[0], err
+        return err[0]
+
+    # The job fails (exit 1): the dataset or its labels are not there.
+    assert ev.main([str(tmp_path / "missing")]) == 1
+    assert "not a folder" in one_line()
+    assert ev.main([str(tmp_path)]) == 1  # no labels.csv
+    assert "labels CSV" in one_line()
+    # Usage (exit 2): a bad setting, a bad flag value (checked before the dataset is read).
     assert ev.main([str(tmp_path), "--set", "n_words=1"]) == 2
-    assert "build.n_words" in capsys.readouterr().err
+    assert "build.n_words" in one_line()
     assert ev.main([str(tmp_path), "--dtw-band", "wide"]) == 2
+    assert "--dtw-band" in one_line()
+    assert ev.main([str(tmp_path), "--dtw-step", "0"]) == 2  # refused by argparse: its usage, then the error
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        "motionwords eval: error: argument --dtw-step: must be an integer >= 1, got 0")
+    assert ev.main(["-h"]) == 0 and "DATASET_DIR" in capsys.readouterr().out
 
 
-def test_fit_engine_weighs_the_root_motion_columns(clips):
+def test_fit_library_weighs_the_root_motion_columns(clips):
     # zscore: scale_ = max(std, MIN_STD) / weight, weight root_weight on the last 3 columns.
     from motionwords.daemon.engine.vocabulary import MIN_STD
 
-    vocabulary, index, words = fit_engine(clips, BuildConfig(n_words=12, max_fit_frames=1000,
+    vocabulary, index, words = fit_library(clips, BuildConfig(n_words=12, max_fit_frames=1000,
                                                                 root_weight=4.0, limb_words=10, root_words=4))
     std = np.maximum(np.concatenate([c.features for c in clips]).astype(np.float64).std(axis=0), MIN_STD)
     full, limbs, root = vocabulary.vocabularies
@@ -238,10 +251,10 @@ def test_fit_engine_weighs_the_root_motion_columns(clips):
 
 
 def test_extra_vocabularies_can_be_left_out(clips):
-    vocabulary, index, _ = fit_engine(clips, BuildConfig(n_words=12, max_fit_frames=1000, limb_words=0,
+    vocabulary, index, _ = fit_library(clips, BuildConfig(n_words=12, max_fit_frames=1000, limb_words=0,
                                                           root_words=0, soft_words=1))
     assert vocabulary.is_plain and index.n_words == 12
-    vocabulary, index, _ = fit_engine(clips, BuildConfig(n_words=12, max_fit_frames=1000, limb_words=0,
+    vocabulary, index, _ = fit_library(clips, BuildConfig(n_words=12, max_fit_frames=1000, limb_words=0,
                                                           root_words=4, soft_words=1))
     assert [b.name for b in vocabulary.blocks] == ["all", "root"] and index.n_words == 16
 

@@ -20,7 +20,7 @@ from motionwords.daemon.engine.features import (
     relational_features,
     resample,
 )
-from motionwords.daemon.engine.stream_features import StreamFeaturizer, _finish_many
+from motionwords.daemon.engine.stream_features import StreamFeaturizer, finish_many
 from motionwords.protocol.rigs import CANONICAL_JOINTS
 
 J = {name: i for i, name in enumerate(CANONICAL_JOINTS)}
@@ -464,7 +464,7 @@ def test_stream_keeps_no_reference_to_the_callers_buffer():
 @pytest.mark.parametrize("seed", range(3))
 def test_finishing_many_streams_steps_as_one_batch_gives_each_one_s_bits(seed):
     # Three featurizers fed one frame at a time, interleaved at random, with a gap (new
-    # segment) on one and a reset on another: rows from one _finish_many over all their
+    # segment) on one and a reset on another: rows from one finish_many over all their
     # steps must equal, bit for bit, what each featurizer's own push returns.
     rng = np.random.default_rng(seed)
     streams = [random_walk(rng, 120) for _ in range(3)]
@@ -481,11 +481,11 @@ def test_finishing_many_streams_steps_as_one_batch_gives_each_one_s_bits(seed):
             ref[2].reset()
             got[2].reset()  # between two steps of the same batch
         expected.append(ref[s].push(pos[i : i + 1], times[i : i + 1]))
-        step = got[s]._advance(pos[i].copy(), float(times[i]))
+        step = got[s].advance(pos[i].copy(), float(times[i]))
         if step is not None:
-            steps.append((got[s], *step))
+            steps.append(step)
         if k % 25 == 24 or k == len(order) - 1:  # batches of 25 frames, then the rest
-            rows += _finish_many(steps)
+            rows += finish_many(steps)
             steps = []
     expected = np.concatenate(expected)
     assert expected.shape[0] > 120 and sum(r.shape[0] for r in rows) == expected.shape[0]
@@ -499,11 +499,11 @@ def test_rows_hint_counts_the_rows_the_next_frame_completes():
     times[100:] += 2.0
     sf, counts = StreamFeaturizer(), set()
     for i in range(200):
-        hint = sf._n_rows_at(float(times[i]))
+        hint = sf.rows_at(float(times[i]))
         assert hint == sf.push(pos[i : i + 1], times[i : i + 1]).shape[0]
         counts.add(hint)
     assert counts == {0, 1}
-    assert sf._n_rows_at(float(times[-1])) == 0  # a repeated time completes nothing
+    assert sf.rows_at(float(times[-1])) == 0  # a repeated time completes nothing
 
 
 def test_out_of_order_and_repeated_frames_are_dropped_and_counted():

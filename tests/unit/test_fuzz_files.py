@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 from motionwords.clients import synth
 from motionwords.daemon.build import build_index
 from motionwords.daemon.config import Config, load_config
-from motionwords.daemon.streams import Engine
+from motionwords.daemon.loaded_index import Engine
 from motionwords.protocol.bvh import format_bvh, parse_bvh
 from motionwords.protocol.errors import BvhError, ConfigError, IndexFormatError
 

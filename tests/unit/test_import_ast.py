@@ -114,7 +114,8 @@ def test_protocol_never_imports_daemon_or_clients_anywhere(module):
     assert _violations(module, DAEMON_AND_CLIENTS) == []
 
 
-@pytest.mark.parametrize("module", [*ENGINE, "motionwords.daemon.streams", "motionwords.daemon.stream_table"])
+@pytest.mark.parametrize("module", [*ENGINE, "motionwords.daemon.streams", "motionwords.daemon.stream_table",
+                                    "motionwords.daemon.live_rules"])
 def test_engine_never_imports_sockets_or_threads_anywhere(module):
     assert _violations(module, SOCKETS_AND_THREADS) == []
 

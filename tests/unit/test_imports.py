@@ -18,6 +18,7 @@ ENGINE = [
     "resample",
     "vocabulary",
     "vocabularies",
+    "vocabulary_fit",
     "index",
     "documents",
     "scoring",
@@ -29,8 +30,17 @@ ENGINE = [
     "rerank",
     "poses",
     "index_checks",
+    "assign",
+    "index_postings",
+    "index_manifest",
+    "index_ranking",
+    "order",
+    "order_live",
+    "order_store",
 ]
-PROTOCOL = ["errors", "messages", "wire", "osc", "bvh", "kinematics", "rigs", "limits", "vmc", "safe_files", "fields", "endpoints"]
+PROTOCOL = ["errors", "messages", "wire", "osc", "bvh", "kinematics", "rigs", "limits", "vmc", "safe_files", "fields",
+            "endpoints", "names", "bvh_hierarchy", "control_messages", "wire_maps", "osc_codec", "vmc_humanoid",
+            "bvh_frames", "frame_message"]
 
 # `threading` itself is not listed: the stdlib's logging imports it.
 NO_SOCKETS = ["zmq", "socket", "multiprocessing", "concurrent.futures", "sklearn", "motionwords.daemon.service"]
@@ -85,7 +95,7 @@ def test_tagger_never_imports_the_service():
     assert "motionwords.daemon.service" not in loaded
 
 
-@pytest.mark.parametrize("name", ["streams", "stream_table"])
+@pytest.mark.parametrize("name", ["streams", "stream_table", "live_rules", "loaded_index"])
 def test_streams_open_no_sockets(name):
     loaded = _loaded_after_import(f"motionwords.daemon.{name}")
     assert not loaded & set(NO_SOCKETS), sorted(loaded & set(NO_SOCKETS))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from motionwords.daemon.engine.documents import make_documents
-from motionwords.daemon.engine.index import Hit, MotionIndex
+from motionwords.daemon.engine.index import Hit, IndexArrays, MotionIndex
 
 # Toy corpus: three clips, four words, whole clips only (rate 1 Hz, 1 frame = 1 s).
 TOY_CLIPS = [np.array([0, 0, 1, 3]), np.array([1, 2, 2, 3]), np.array([2, 3])]
@@ -196,8 +196,11 @@ def test_from_arrays_round_trip_and_rejections() -> None:
     index = MotionIndex(stop_share=0.6).fit(clips, 15, docs, rate_hz=10.0)
     arrays = dict(idf=index.idf_, stop=index.stop_, indptr=index.indptr_, docs=index.docs_,
                   weights=index.weights_, doc_clip=index.doc_clip_, doc_start_s=index.doc_start_s_,
-                  doc_end_s=index.doc_end_s_, n_clips=12, rate_hz=10.0, stop_share=0.6)
-    again = MotionIndex.from_arrays(**arrays)
+                  doc_end_s=index.doc_end_s_, n_clips=12, rate_hz=10.0)
+    again = MotionIndex.from_arrays(IndexArrays(**arrays), stop_share=0.6)
+    assert again.stop_share == 0.6
+    for name in ("idf", "stop", "indptr", "docs", "weights", "doc_clip", "doc_start_s", "doc_end_s"):
+        np.testing.assert_array_equal(getattr(again.arrays, name), getattr(index, name + "_"))
     counts = np.bincount(clips[3], minlength=15)
     np.testing.assert_array_equal(again.score_counts(counts), index.score_counts(counts))
     bad_docs = index.docs_.copy()
@@ -212,7 +215,7 @@ def test_from_arrays_round_trip_and_rejections() -> None:
                           ({"weights": np.full_like(index.weights_, np.inf)}, "non-finite"),
                           ({"stop": index.stop_[:-1]}, "stop")]:
         with pytest.raises(ValueError, match=match):
-            MotionIndex.from_arrays(**{**arrays, **change})
+            MotionIndex.from_arrays(IndexArrays(**{**arrays, **change}))
 
 
 def test_fit_and_query_validate_input() -> None:

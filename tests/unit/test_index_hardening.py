@@ -27,8 +27,8 @@ from motionwords.daemon import cli
 from motionwords.daemon.build import build_index
 from motionwords.daemon.config import build_config_from_index, load_config
 from motionwords.daemon.engine import index_checks, store
+from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.engine.store import load_index
-from motionwords.daemon.streams import Engine
 from motionwords.protocol.errors import ConfigError, IndexFormatError
 
 
@@ -420,7 +420,7 @@ def test_serve_refuses_a_hostile_index_in_one_line(index: Path) -> None:
     except subprocess.TimeoutExpired:
         pytest.fail("serve accepted the index and kept running")
     err = [line for line in done.stderr.splitlines() if "error" in line]
-    assert done.returncode == 2, done.stderr[-500:]
+    assert done.returncode == 1, done.stderr[-500:]  # a bad index: the job failed (exit 1, not usage)
     assert len(err) == 1 and "manifest.json" in err[0] and "200000 characters" in err[0] and len(err[0]) < 400
     assert "Traceback" not in done.stderr
 

@@ -18,7 +18,8 @@ def test_vmc_off_loopback_needs_allow_remote():
     with pytest.raises(ConfigError) as info:
         load_config(None, {"vmc.listen": "0.0.0.0:39539"})
     assert info.value.key == "vmc.listen"
-    assert load_config(None, {"vmc.listen": "0.0.0.0:39539", "service.allow_remote": True}).vmc.listen == "0.0.0.0:39539"
+    remote = load_config(None, {"vmc.listen": "0.0.0.0:39539", "service.allow_remote": True})
+    assert remote.vmc.listen == "0.0.0.0:39539"
 
 
 @pytest.mark.parametrize("key, value", [("vmc.listen", "39539"), ("vmc.max_senders", 0), ("vmc.stream_id", "a\nb")])

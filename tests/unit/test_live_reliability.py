@@ -12,10 +12,12 @@ import pytest
 from motionwords.clients import synth
 from motionwords.daemon.build import build_index
 from motionwords.daemon.config import load_config
+from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.engine.resample import grid_count
-from motionwords.daemon.service import _display_path, _params_from, _peek_id
-from motionwords.daemon.stream_table import MAX_ORDER_REFUSALS, MAX_SEQ_GAP, MAX_TIME_REFUSALS, StreamTable
-from motionwords.daemon.streams import Engine, LiveParams
+from motionwords.daemon.live_rules import MAX_ORDER_REFUSALS, MAX_SEQ_GAP, MAX_TIME_REFUSALS
+from motionwords.daemon.service_control import display_path, params_from, peek_id
+from motionwords.daemon.stream_table import StreamTable
+from motionwords.daemon.streams import LiveParams
 from motionwords.protocol import wire
 from motionwords.protocol.errors import ControlError, InvalidFrame, LimitExceeded, ProtocolError
 from motionwords.protocol.kinematics import forward_kinematics
@@ -26,7 +28,8 @@ from motionwords.protocol.messages import ControlRequest, Frame
 @pytest.fixture(scope="module")
 def index_dir(tmp_path_factory):
     lib = tmp_path_factory.mktemp("lib")
-    synth.write_library(lib, [synth.ClipSpec(a, duration_s=3.0, seed=i) for i, a in enumerate(("walk", "wave", "squat"))])
+    specs = [synth.ClipSpec(a, duration_s=3.0, seed=i) for i, a in enumerate(("walk", "wave", "squat"))]
+    synth.write_library(lib, specs)
     out = tmp_path_factory.mktemp("idx") / "index"
     config = load_config(None, {"build.n_words": 32, "build.n_jobs": 1,
                                 "build.cache_dir": str(tmp_path_factory.mktemp("cache"))})
@@ -286,7 +289,8 @@ def test_a_rank_reports_the_seconds_actually_in_its_window(engine, wave):
     ranks, _ = feed(table, frames_of(wave, "s"))
     first, last = ranks[0], ranks[-1]
     assert first.window_s < 0.5 * table.params.window_s  # a third full, not the configured 2.5 s
-    assert first.window_s == pytest.approx(table.streams["s"].pipeline.params.frames(engine.rate_hz)[2] / engine.rate_hz,
+    min_fill_frames = table.streams["s"].pipeline.params.frames(engine.rate_hz)[2]
+    assert first.window_s == pytest.approx(min_fill_frames / engine.rate_hz,
                                            abs=0.1 / engine.rate_hz + 0.1)
     assert last.window_s == pytest.approx(table.params.window_s, abs=1.0 / engine.rate_hz)
 
@@ -299,20 +303,20 @@ def test_a_rank_reports_the_seconds_actually_in_its_window(engine, wave):
 def test_set_params_refuses_non_finite_and_malformed_values_with_a_sentence(args):
     params = LiveParams.from_config(load_config())
     with pytest.raises((ControlError, ProtocolError, Exception)) as info:
-        _params_from(params, args)
-    # A ControlError (bad_args) or the range check's ConfigError; never a bare Python error.
-    assert type(info.value).__name__ in ("ControlError", "ConfigError"), repr(info.value)
+        params_from(params, args)
+    # A ControlError (bad_args) or a range check's ConfigError / ParameterError; never a bare Python error.
+    assert type(info.value).__name__ in ("ControlError", "ConfigError", "ParameterError"), repr(info.value)
     assert "NaN to integer" not in str(info.value) and "ValueError" not in str(info.value)
 
 
 def test_status_paths_and_refused_request_ids_are_safe_to_encode():
     weird = b"/tmp/idx-\xff\xfe".decode("utf-8", "surrogateescape")  # what argv gives for non-UTF-8
-    shown = _display_path(weird)
+    shown = display_path(weird)
     assert shown == "/tmp/idx-\ufffd\ufffd" and shown.encode("utf-8")
-    assert _display_path("/plain/path") == "/plain/path"
+    assert display_path("/plain/path") == "/plain/path"
     good = wire.encode(ControlRequest(cmd="ping", id=42))[-1]
     import msgpack
     bad = msgpack.packb({"v": "1.0", "type": "request", "cmd": 5, "id": 42})
-    assert _peek_id([bad], Limits()) == 42 and _peek_id([good], Limits()) == 42
-    assert _peek_id([b"\xc1garbage"], Limits()) is None
-    assert _peek_id([msgpack.packb({"id": True})], Limits()) is None
+    assert peek_id([bad], Limits()) == 42 and peek_id([good], Limits()) == 42
+    assert peek_id([b"\xc1garbage"], Limits()) is None
+    assert peek_id([msgpack.packb({"id": True})], Limits()) is None

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from motionwords.daemon.config import load_config
 from motionwords.daemon.engine.matching import Matcher, MatchEvent, MatchParams, candidates_from_top
-from motionwords.protocol.errors import ConfigError
+from motionwords.protocol.errors import ConfigError, ParameterError
 
 #: Updates every 0.125 s and a hold of 0.375 s (three steps): binary fractions, so the
 #: hold arithmetic below is exact.
@@ -230,9 +232,17 @@ def test_numpy_scalars_are_accepted_and_events_hold_python_numbers() -> None:
     ],
 )
 def test_params_validation(kwargs: dict, key: str) -> None:
-    with pytest.raises(ConfigError) as info:
+    # The engine names its parameter; the config layer reports the same rule under the TOML key.
+    with pytest.raises(ParameterError) as info:
         MatchParams(**kwargs)
-    assert info.value.key == key
+    assert info.value.parameter == key.removeprefix("match.")
+    with pytest.raises(ConfigError) as config_info:
+        load_config(overrides={key: value for key, value in
+                               ((f"match.{k}", v) for k, v in kwargs.items())})
+    assert config_info.value.key == key
+    if all(isinstance(v, float) and math.isfinite(v) for v in kwargs.values()):
+        # (A string, NaN or inf is refused first by the config's own type rule for floats.)
+        assert str(config_info.value) == f"config key '{key}': " + str(info.value).removeprefix(f"{key[6:]} ")
 
 
 def test_update_validation_keeps_state() -> None:

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from motionwords.clients import synth, tagger
-from motionwords.daemon import build, cli, parse_cache
+from motionwords.clients import synth, tagger, timeline
+from motionwords.daemon import build, cli, parse_cache, parse_files
 from motionwords.daemon.build import build_index, load_clips
 from motionwords.daemon.config import load_config
 from motionwords.protocol import bvh
@@ -40,7 +40,8 @@ def _config(cache: Path | None = None, **more: Any):
 @pytest.fixture(scope="module")
 def lib(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("lib")
-    synth.write_library(out, [synth.ClipSpec(a, duration_s=3.0, seed=i) for i, a in enumerate(("walk", "wave", "squat"))])
+    synth.write_library(out, [synth.ClipSpec(a, duration_s=3.0, seed=i)
+                              for i, a in enumerate(("walk", "wave", "squat"))])
     return out
 
 
@@ -116,11 +117,11 @@ def test_declared_length_over_six_hours_is_refused_before_the_body_is_read(lib: 
 
 
 def test_clip_features_bounds_the_resampled_length(monkeypatch) -> None:
-    monkeypatch.setattr(build, "MAX_ANALYSIS_FRAMES", 1000)
+    monkeypatch.setattr(parse_files, "MAX_ANALYSIS_FRAMES", 1000)
     positions = np.zeros((20, 15, 3), np.float32)
     with pytest.raises(ValueError, match="would resample to 1711 frames at 30.0 Hz; at most 1000"):
-        build.clip_features(positions, 3.0, 30.0)
-    assert build.clip_features(positions, 1.0 / 30, 30.0).shape[0] == 20
+        parse_files.clip_features(positions, 3.0, 30.0)
+    assert parse_files.clip_features(positions, 1.0 / 30, 30.0).shape[0] == 20
 
 
 def test_build_reports_a_hostile_frame_time_and_indexes_the_good_files(lib: Path, tmp_path: Path) -> None:
@@ -317,7 +318,7 @@ def test_tag_file_on_a_full_disk_leaves_the_old_file_and_no_temp(index: Path, li
         fh = real_open(file, mode, *args, **kwargs)
         return HalfWriter(fh) if "w" in mode else fh
 
-    monkeypatch.setattr(tagger, "open", fake_open, raising=False)
+    monkeypatch.setattr(timeline, "open", fake_open, raising=False)  # the timeline file is written there
     code = cli.main(["tag", "--index", str(index), str(lib / "wave_0.bvh"), "-o", str(out), "--quiet",
                      "--scheduler", "serial"])
     monkeypatch.undo()
@@ -363,7 +364,8 @@ def test_build_with_nothing_usable_says_why_in_one_line(tmp_path: Path, capsys) 
     (tmp_path / "empty").mkdir()
     code = cli.main(["build", str(tmp_path / "empty"), "-o", str(tmp_path / "out"), "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1
+    # Exit 1: the job failed on its inputs (H4's rule: 2 is for command lines that cannot run).
+    assert code == 1 and len(err) == 1
     assert "no usable clips" in err[0] and "empty: directory holds no .bvh file" in err[0]
 
 

@@ -3,7 +3,7 @@
 The daemon-level drop reasons of SPEC 7.2 have no bytes to decode: their vectors are frame
 sequences with the counters they must move. This test plays each through a fresh
 ``StreamTable`` the way the service does (``handle`` per frame, ``declare_skeleton`` through
-``fields.validate_skeleton`` and ``table.skeletons``), counting refusals by reason and
+``names.validate_skeleton`` and ``table.skeletons``), counting refusals by reason and
 ``seq_gap`` from ``counts["frames_lost"]``, as ``status`` reports them.
 """
 
@@ -18,9 +18,9 @@ import pytest
 from motionwords.clients import synth
 from motionwords.daemon.build import build_index
 from motionwords.daemon.config import load_config
+from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.stream_table import StreamTable
-from motionwords.daemon.streams import Engine
-from motionwords.protocol import errors, fields
+from motionwords.protocol import errors, names
 from motionwords.protocol.messages import PROTOCOL_VERSION, Frame
 
 VECTORS = json.loads((Path(__file__).resolve().parent.parent / "vectors" / "stream_vectors.json")
@@ -66,7 +66,7 @@ def test_stream_vector(case, engine):
     for i, step in enumerate(case["steps"]):
         if "declare" in step:
             d = step["declare"]
-            table.skeletons[d["skeleton"]] = fields.validate_skeleton(d["skeleton"], d["joints"], config.limits)
+            table.skeletons[d["skeleton"]] = names.validate_skeleton(d["skeleton"], d["joints"], config.limits)
             continue
         try:
             table.handle(frame_of(step["frame"]), received_s=step["received_s"])

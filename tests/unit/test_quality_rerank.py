@@ -125,7 +125,7 @@ def test_unknown_tf_variant_is_refused():
 
 
 def test_build_doc_tf_reaches_the_index():
-    from motionwords.daemon.build import fit_engine
+    from motionwords.daemon.build import fit_library
     from motionwords.daemon.config import BuildConfig
 
     class Clip:
@@ -139,8 +139,8 @@ def test_build_doc_tf_reaches_the_index():
                    + rng.normal(size=(n, 41))).astype(np.float32))
              for c, (n, share) in enumerate(zip((40, 60, 80, 50), (0.2, 0.5, 0.8, 0.9)))]
     small = dict(n_words=4, limb_words=4, root_words=4, soft_words=1, stop_share=1.0, segment_window_s=10.0)
-    _, linear, _ = fit_engine(clips, BuildConfig(**small))
-    _, bm25, _ = fit_engine(clips, BuildConfig(doc_tf="bm25", **small))
+    _, linear, _ = fit_library(clips, BuildConfig(**small))
+    _, bm25, _ = fit_library(clips, BuildConfig(doc_tf="bm25", **small))
     assert (linear.tf, bm25.tf) == ("linear", "bm25")
     assert np.array_equal(linear.docs_, bm25.docs_)  # same postings, other weights
     assert not np.allclose(linear.weights_, bm25.weights_)

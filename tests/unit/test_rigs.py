@@ -11,8 +11,8 @@ from motionwords.protocol.rigs import (
     SCHEMES,
     UP_AXES,
     RigMapping,
-    _canonical_take,
     canonical_positions,
+    canonical_take,
     detect_up_axis,
     map_joints,
     to_y_up,
@@ -200,7 +200,7 @@ def test_canonical_take_is_the_joint_selection_then_to_y_up_bit_for_bit(up: str)
     positions[7] = (-0.0, 0.0, -0.0)
     indices = rng.permutation(20)[:15].astype(np.int32)
     indices[:2] = (3, 7)
-    flat, signs = _canonical_take(indices, up)
+    flat, signs = canonical_take(indices, up)
     got = positions.reshape(-1).take(flat).astype(np.float64).reshape(15, 3)
     if signs is not None:
         got *= signs

@@ -133,7 +133,7 @@ def test_update_rejects_bad_input_without_changing_state(toy: ScoringTables) -> 
 def test_clip_scores_match_dense_reference_exactly_on_ties() -> None:
     tables, _ = random_tables(seed=3, clips_sorted=False)
     scores = np.round(np.random.default_rng(0).random(tables.n_docs), 1)  # many ties
-    best, best_doc = scoring_tables_module._clip_best(tables, scores)
+    best, best_doc = scoring_tables_module.clip_best(tables, scores)
     ref_best, ref_doc = dense_clip_best(tables, scores)
     assert np.array_equal(best, ref_best)
     assert np.array_equal(best_doc, ref_doc)  # lowest doc id wins a tie
@@ -142,12 +142,12 @@ def test_clip_scores_match_dense_reference_exactly_on_ties() -> None:
 def test_top_breaks_ties_by_clip_id_and_drops_zero_scores() -> None:
     best = np.array([0.5, 0.9, 0.5, 0.5, 0.1, 0.9, 0.0])
     docs = np.arange(7) * 10
-    top = scoring_tables_module._top_k(best, docs, 3)
+    top = scoring_tables_module.top_k(best, docs, 3)
     assert top.clips.tolist() == [1, 5, 0]  # 0.9 tie -> 1 then 5; 0.5 tie at the boundary -> 0
     assert top.scores.tolist() == [0.9, 0.9, 0.5]
     assert top.docs.tolist() == [10, 50, 0]
-    assert scoring_tables_module._top_k(best, docs, 10).clips.tolist() == [1, 5, 0, 2, 3, 4]  # clip 6 scores 0
-    assert scoring_tables_module._top_k(np.array([0.0, 0.0, 0.3]), docs[:3], 2).clips.tolist() == [2]
+    assert scoring_tables_module.top_k(best, docs, 10).clips.tolist() == [1, 5, 0, 2, 3, 4]  # clip 6 scores 0
+    assert scoring_tables_module.top_k(np.array([0.0, 0.0, 0.3]), docs[:3], 2).clips.tolist() == [2]
 
 
 def test_resync_repairs_drift(toy: ScoringTables) -> None:

@@ -84,4 +84,4 @@ def test_keys_command_makes_allows_and_lists(tmp_path, capsys):
     out = capsys.readouterr().out
     public, _ = zmq.auth.load_certificate(tmp_path / "mine" / "stage-pc.key")
     assert "server" in out and "stage-pc" in out and public.decode() in out
-    assert cli.main(["keys", "client", "stage-pc", "-o", str(tmp_path / "mine"), *common]) == 2
+    assert cli.main(["keys", "client", "stage-pc", "-o", str(tmp_path / "mine"), *common]) == 1  # exists: the job fails

@@ -44,7 +44,8 @@ def clips(shared_data: Path) -> dict[str, list[tuple]]:
         out[set_name] = []
         for path in _sample(shared_data / set_name):
             motion = read_bvh(path)
-            out[set_name].append((motion, forward_kinematics(motion), map_joints(motion.skeleton.names, path=motion.path)))
+            out[set_name].append((motion, forward_kinematics(motion),
+                                  map_joints(motion.skeleton.names, path=motion.path)))
     return out
 
 

@@ -26,8 +26,9 @@ from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, ru
 from motionwords.clients import synth
 from motionwords.daemon.build import build_index
 from motionwords.daemon.config import load_config
-from motionwords.daemon.stream_table import MAX_SEQ_GAP, MAX_TIME_S, StreamTable
-from motionwords.daemon.streams import Engine
+from motionwords.daemon.loaded_index import Engine
+from motionwords.daemon.live_rules import MAX_SEQ_GAP
+from motionwords.daemon.stream_table import MAX_TIME_S, StreamTable
 from motionwords.protocol.errors import ProtocolError
 from motionwords.protocol.kinematics import forward_kinematics
 from motionwords.protocol.messages import Frame
@@ -42,7 +43,8 @@ IDS = ("a", "b", "c", "d", "e")
 def _engine_and_clip() -> tuple[Engine, np.ndarray, tuple[str, ...]]:
     # Built once per test session, in a temporary folder (hypothesis state machines take no fixtures).
     root = Path(tempfile.mkdtemp(prefix="mw-stateful-"))
-    synth.write_library(root / "lib", [synth.ClipSpec(a, duration_s=2.0, seed=i) for i, a in enumerate(("walk", "wave"))])
+    specs = [synth.ClipSpec(a, duration_s=2.0, seed=i) for i, a in enumerate(("walk", "wave"))]
+    synth.write_library(root / "lib", specs)
     config = load_config(None, {"build.n_words": 16, "build.n_jobs": 1, "build.cache_dir": str(root / "cache"),
                                 "build.limb_words": 8, "build.root_words": 4})
     build_index([root / "lib"], root / "index", config.build, labels_csv=root / "lib" / "labels.csv", progress=None)
@@ -84,7 +86,7 @@ class StreamTableMachine(RuleBasedStateMachine):
         return Frame(stream=stream, seq=seq, t=t, positions=p, joints=names)
 
     def _snapshot(self, other_than: str) -> dict:
-        return {s: (slot.pipeline.last_seq, slot.pipeline.last_t, slot.n_frames, slot.pipeline.scorer.window.n_filled)
+        return {s: (slot.last_seq, slot.last_t, slot.n_frames, slot.pipeline.scorer.window.n_filled)
                 for s, slot in self.table.streams.items() if s != other_than and slot.established}
 
     @rule(stream=st.sampled_from(IDS), dt=TIME_STEPS, absolute_t=st.one_of(st.none(), ABSOLUTE_TIMES),
@@ -116,8 +118,8 @@ class StreamTableMachine(RuleBasedStateMachine):
             grown = k_after - k_before if slot.pipeline.featurizer is featurizer else k_after
             # Bounded work: a new segment restarts k at 0, so k_after alone bounds it then.
             assert min(grown, k_after) <= MAX_ROWS_PER_FRAME, (k_before, k_after, t)
-            if slot.pipeline.last_t is not None:
-                assert abs(slot.pipeline.last_t) <= MAX_TIME_S
+            if slot.last_t is not None:
+                assert abs(slot.last_t) <= MAX_TIME_S
         assert 0 <= self.table.counts["frames_lost"] - lost_before <= MAX_SEQ_GAP
         after = self._snapshot(other_than=stream)
         for other, state in before.items():

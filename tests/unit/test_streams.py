@@ -12,8 +12,9 @@ import pytest
 from motionwords.clients import synth
 from motionwords.daemon.build import build_index
 from motionwords.daemon.config import load_config
+from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.stream_table import StreamTable
-from motionwords.daemon.streams import Engine, StreamPipeline
+from motionwords.daemon.streams import StreamPipeline
 from motionwords.protocol.errors import IndexFormatError, InvalidFrame, LimitExceeded
 from motionwords.protocol.kinematics import forward_kinematics
 from motionwords.protocol.messages import Frame
@@ -22,7 +23,8 @@ from motionwords.protocol.messages import Frame
 @pytest.fixture(scope="module")
 def small_index(tmp_path_factory):
     lib = tmp_path_factory.mktemp("lib")
-    synth.write_library(lib, [synth.ClipSpec(a, duration_s=3.0, seed=i) for i, a in enumerate(("walk", "wave", "squat"))])
+    specs = [synth.ClipSpec(a, duration_s=3.0, seed=i) for i, a in enumerate(("walk", "wave", "squat"))]
+    synth.write_library(lib, specs)
     out = tmp_path_factory.mktemp("idx") / "index"
     config = load_config(None, {"build.n_words": 32, "build.n_jobs": 1,
                                 "build.cache_dir": str(tmp_path_factory.mktemp("cache"))})
@@ -179,7 +181,8 @@ def _result_keys(out):
 def test_handle_many_equals_handle_frame_by_frame_through_every_rule(engine, wave):
     # Five streams interleaved by arrival time, between them hitting every rule: "b" repeats
     # a seq, sends one late, skips three, then restarts at seq 0; "c" changes rig, then, in
-    # the middle of a match, sends an unmappable rig (the match ends unannounced), then goes on; "d" pauses 2 s (a new resampling segment), then
+    # the middle of a match, sends an unmappable rig (the match ends unannounced), then goes on;
+    # "d" pauses 2 s (a new resampling segment), then
     # doubles its rate (a rate change, and the 40 frames/s limit refuses some of it); "e"
     # is one stream too many. Batches of any size must give what frame-by-frame handling gives.
     positions, names, ft = wave
@@ -191,7 +194,8 @@ def test_handle_many_equals_handle_frame_by_frame_through_every_rule(engine, wav
     arrivals += [(f, f.t + 0.001) for f in b_order]
     c = frames_of(wave, "c") + frames_of(wave, "c", seq0=len(positions), t0=len(positions) * ft)
     c_odd = Frame(stream="c", seq=150, t=c[150].t, positions=np.zeros((2, 3), np.float32), joints=("x", "y"))
-    c_renamed = [replace(f, joints=renamed) for f in c[60:150]] + [c_odd] + [replace(f, joints=renamed) for f in c[151:]]
+    c_renamed = ([replace(f, joints=renamed) for f in c[60:150]] + [c_odd]
+                 + [replace(f, joints=renamed) for f in c[151:]])
     arrivals += [(f, f.t + 0.002) for f in c[:60] + c_renamed]
     d = frames_of(wave, "d")[:60]
     d += [replace(f, seq=60 + i, t=d[-1].t + 2.0 + i * ft / 2) for i, f in enumerate(frames_of(wave, "d")[:50])]
@@ -243,14 +247,15 @@ def test_a_frame_failing_inside_a_batch_costs_only_that_frame(engine, wave, monk
     # the frame, and "a", interleaved with it in the same batches, is untouched.
     alone = StreamTable(engine, load_config())
     want = _result_keys(alone.handle_many([(f, f.t) for f in frames_of(wave, "a")])[0])
-    complete = StreamPipeline._complete
+    complete = StreamPipeline.complete
 
-    def broken(self, frame, received_s, features, out):
-        complete(self, frame, received_s, features, out)
+    def broken(self, step, rows, words=None):
+        done = complete(self, step, rows, words)
         if self.stream == "b":
             raise RuntimeError("boom")
+        return done
 
-    monkeypatch.setattr(StreamPipeline, "_complete", broken)
+    monkeypatch.setattr(StreamPipeline, "complete", broken)
     table = StreamTable(engine, load_config())
     both = [item for pair in zip(frames_of(wave, "a"), frames_of(wave, "b")) for item in pair]
     ranks, events, errors = [], [], []

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from motionwords.clients import synth
+from motionwords.clients import synth, synth_rig
 from motionwords.clients.synth import ACTIONS, ClipSpec, generate, library_specs, query_specs, write_library
 from motionwords.protocol.bvh import Motion, read_bvh
 from motionwords.protocol.errors import ConfigError, MotionwordsError
@@ -168,7 +168,7 @@ def test_punch_extends_each_arm_forward():
 def test_left_handed_is_the_exact_mirror_image():
     right = positions(ClipSpec("kick", seed=9))
     left = positions(ClipSpec("kick", seed=9, left_handed=True))
-    mirrored = right[:, synth._MIRROR] * np.array([-1.0, 1.0, 1.0], dtype=np.float32)
+    mirrored = right[:, synth_rig.MIRROR] * np.array([-1.0, 1.0, 1.0], dtype=np.float32)
     np.testing.assert_allclose(left, mirrored, atol=1e-3)
 
 

@@ -75,7 +75,7 @@ def test_transform_equals_sklearn_predict_on_the_same_centroids() -> None:
     km = KMeans(n_clusters=20, n_init=1, random_state=0).fit(z)
     km.cluster_centers_ = vocab.centroids_.astype(np.float64)
     np.testing.assert_array_equal(vocab.transform(x), km.predict(z))
-    np.testing.assert_array_equal(vocab._transform(x), vocab.transform(x))
+    np.testing.assert_array_equal(vocab.kernel.nearest(x), vocab.transform(x))
 
 
 def test_transform_is_exact_far_from_the_origin() -> None:
@@ -175,14 +175,18 @@ def test_fit_validates_parameters(params, match) -> None:
 
 
 def test_transform_in_blocks_equals_one_block(monkeypatch) -> None:
-    from motionwords.daemon.engine import vocabulary as vocabulary_module
+    from motionwords.daemon.engine import assign
 
     rng = np.random.default_rng(11)
     x = rng.normal(size=(100, 5))
     vocab = Vocabulary(n_words=9, n_init=1).fit(x)
     whole = vocab.transform(x)
-    monkeypatch.setattr(vocabulary_module, "_CHUNK_FRAMES", 7)  # 100 = 14 blocks of 7 + 2
+    soft_words, soft_weights = vocab.transform_soft(x, n_nearest=3)
+    monkeypatch.setattr(assign, "CHUNK_FRAMES", 7)  # 100 = 14 blocks of 7 + 2
     np.testing.assert_array_equal(vocab.transform(x), whole)
+    words, weights = vocab.transform_soft(x, n_nearest=3)
+    np.testing.assert_array_equal(words, soft_words)
+    np.testing.assert_array_equal(weights, soft_weights)
 
 
 def test_weights_fold_into_the_scale_by_hand() -> None:

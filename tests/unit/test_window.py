@@ -13,7 +13,7 @@ from motionwords.daemon.engine.index import MotionIndex
 from motionwords.daemon.engine.scoring import IncrementalScorer
 from motionwords.daemon.engine.scoring_tables import ScoringTables
 from motionwords.daemon.engine.window import SlidingWindow, WindowScorer
-from motionwords.protocol.errors import ConfigError
+from motionwords.protocol.errors import ParameterError
 
 
 @pytest.fixture
@@ -111,8 +111,8 @@ def test_hop_rule_publishes_once_half_full(toy: ScoringTables) -> None:
     assert WindowScorer(toy, 10, 4, min_fill_frames=1).window.n_frames == 10
 
 
-def test_private_push_takes_the_vocabulary_dtypes_and_matches_push() -> None:
-    # The live path feeds int32 words and float32 weights (n, m) straight to _push; the
+def test_trusted_push_takes_the_vocabulary_dtypes_and_matches_push() -> None:
+    # The live path feeds int32 words and float32 weights (n, m) straight to push_trusted; the
     # window, the scores and the hop count must be those of the validating push.
     tables, _ = random_tables(seed=13)
     words, weights = random_soft(np.random.default_rng(13), 120, tables.n_words, 3)
@@ -120,7 +120,7 @@ def test_private_push_takes_the_vocabulary_dtypes_and_matches_push() -> None:
     public, private = (WindowScorer(tables, 30, 5, n_words_per_frame=3) for _ in range(2))
     for lo, hi in zip([0, 1, 2, 3, 5, 40, 41], [1, 2, 3, 5, 40, 41, 120]):  # small and bulk paths
         public.push(words[lo:hi], weights[lo:hi])
-        private._push(words[lo:hi], weights[lo:hi])
+        private.push_trusted(words[lo:hi], weights[lo:hi])
         assert private.n_hops_due == public.n_hops_due
     assert np.array_equal(private.window.words(), public.window.words())
     assert np.array_equal(private.window.weights(), public.window.weights())
@@ -128,7 +128,7 @@ def test_private_push_takes_the_vocabulary_dtypes_and_matches_push() -> None:
     hard_public, hard_private = WindowScorer(tables, 30, 5), WindowScorer(tables, 30, 5)
     for w in words[:40, 0].tolist():
         hard_public.push([w])
-        hard_private._push(np.array([[w]], dtype=np.int32), None)  # transform's (n,) as (n, 1)
+        hard_private.push_trusted(np.array([[w]], dtype=np.int32), None)  # transform's (n,) as (n, 1)
     assert np.array_equal(hard_private.scores(), hard_public.scores())
 
 
@@ -139,7 +139,7 @@ def test_due_after_predicts_the_hop_rule_without_changing_anything(toy: ScoringT
     n_due = 0
     for n in sizes:
         before = (ws.n_pushed, ws.n_hops_due)
-        predicted = ws._due_after(n)
+        predicted = ws.due_after(n)
         assert (ws.n_pushed, ws.n_hops_due) == before
         ws.push(np.zeros(n, dtype=int))
         assert predicted == ws.due()
@@ -148,15 +148,18 @@ def test_due_after_predicts_the_hop_rule_without_changing_anything(toy: ScoringT
     assert 5 < n_due < len(sizes)  # both answers were exercised
 
 
-def test_config_validation(toy: ScoringTables) -> None:
-    with pytest.raises(ConfigError, match="whole number of frames >= 1; got 0"):
+def test_parameter_validation_names_the_parameter(toy: ScoringTables) -> None:
+    # The engine's own error, naming its own parameter (no config key: that is the config layer's).
+    with pytest.raises(ParameterError, match=r"n_frames must be an int >= 1, got 0"):
         SlidingWindow(0)
-    with pytest.raises(ConfigError, match="got 2.5"):
+    with pytest.raises(ParameterError, match="got float 2.5"):
         SlidingWindow(2.5)
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ParameterError, match="window_frames must be an int >= 1, got bool True"):
+        WindowScorer(toy, True, 1)
+    with pytest.raises(ParameterError) as info:
         WindowScorer(toy, 10, 0)
-    assert info.value.key == "window.hop_frames"
-    with pytest.raises(ConfigError, match=r"\[1, 10\]"):
+    assert info.value.parameter == "hop_frames" and isinstance(info.value, ValueError)
+    with pytest.raises(ParameterError, match=r"min_fill_frames must be an int in \[1, 10\], got 11"):
         WindowScorer(toy, 10, 2, min_fill_frames=11)
     with pytest.raises(ValueError, match="resync_every"):
         IncrementalScorer(toy, resync_every=0)
@@ -243,7 +246,7 @@ def test_soft_window_ring_and_unit_weights() -> None:
         win.push([1, 2, 3])
     with pytest.raises(ValueError, match="shape of its word ids"):
         win.push([[1, 2, 3]], [0.5, 0.5])
-    with pytest.raises(ConfigError, match="words per frame"):
+    with pytest.raises(ParameterError, match="n_words_per_frame must be an int >= 1"):
         SlidingWindow(3, n_words_per_frame=0)
     win.reset()
     assert win.contents()[1] is None and win.words().shape == (0, 3)

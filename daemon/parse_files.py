@@ -1,0 +1,205 @@
+"""The build's per-file task: one BVH file -> canonical positions (through the parse cache) -> features.
+
+:func:`featurise_batch` is what a runner (``daemon/cluster.py``) runs, in this process, a
+process pool or a Dask worker: for each file it reads the bytes (a regular file of bounded
+size), parses and maps them through the parse cache (:func:`parse_batch`, entries keyed by
+the file's sha256 and the settings that change them, stored by ``parse_cache.py``), then
+computes the relational features at the analysis rate (:func:`clip_features`) and the view's
+drawing poses, so that the full-rate positions never leave the worker. A file that fails is a
+result with an ``error`` line naming it, never an exception. Turning the results into clips
+(labels, ids, checks) is ``build.load_clips``'s; nothing here opens a socket.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from motionwords.daemon import parse_cache
+from motionwords.daemon.config import BuildConfig
+from motionwords.daemon.engine.features import relational_features, resample
+from motionwords.protocol import rigs
+from motionwords.protocol.bvh import MAX_BVH_BYTES, parse_bvh, parse_bvh_bytes
+from motionwords.protocol.errors import BvhError, MotionwordsError
+from motionwords.protocol.kinematics import forward_kinematics
+from motionwords.protocol.safe_files import read_regular
+
+__all__ = [
+    "CACHE_VERSION", "MAX_ANALYSIS_FRAMES", "default_cache_dir", "parse_batch", "read_cached",
+    "naming_file", "clip_features", "featurise_batch",
+]
+
+#: Bump when the reader, FK or rig mapping change what a cached clip holds.
+CACHE_VERSION = 1
+#: Most analysis-rate frames one clip may resample to (about 27 hours at 30 Hz): bounds the
+#: memory of a clip whatever its header and ``build.rate_hz`` say.
+MAX_ANALYSIS_FRAMES = 3_000_000
+
+
+def default_cache_dir() -> Path:
+    """``$MOTIONWORDS_CACHE``, else ``$XDG_CACHE_HOME/motionwords``, else ``~/.cache/motionwords``."""
+    env = os.environ.get("MOTIONWORDS_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "motionwords"
+
+
+# --------------------------------------------------------------------------- parse
+
+def _cache_key(sha: str, config: BuildConfig) -> str:
+    settings = json.dumps({"v": CACHE_VERSION, "map": config.joint_map, "up": config.up}, sort_keys=True)
+    return f"{sha[:32]}-{hashlib.sha256(settings.encode()).hexdigest()[:12]}"
+
+
+def _parse_one(path: str, config: BuildConfig, cache_dir: str | None) -> dict[str, Any]:
+    """Parse, map and cache one file; returns metadata and the arrays.
+
+    The file must be a regular file (a FIFO or a device is refused, never waited on) of at
+    most ``MAX_BVH_BYTES``. A cache entry is used only if it reads back intact
+    (:func:`parse_cache.read_entry`); a cache that cannot be written is skipped.
+    """
+    data = read_regular(path, MAX_BVH_BYTES)
+    sha = hashlib.sha256(data).hexdigest()
+    cache_file = Path(cache_dir) / f"{_cache_key(sha, config)}.npz" if cache_dir else None
+    if cache_file is not None:
+        cached = parse_cache.read_entry(cache_file)
+        if cached is not None:
+            return {"file": path, "sha256": sha, "cache": str(cache_file), "arrays": cached, "cached": True}
+    if data.isascii():  # every BVH file seen so far: parsed as bytes, no decode and re-encode
+        motion = parse_bvh_bytes(data, path=path)
+    else:
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError:
+            text = data.decode("latin-1")
+        motion = parse_bvh(text, path=path)
+    positions = forward_kinematics(motion)
+    mapping = rigs.map_joints(motion.skeleton.names, overrides=config.joint_map or None, path=path)
+    canonical = positions[:, mapping.indices]
+    up = rigs.detect_up_axis(canonical) if config.up == "auto" else config.up
+    canonical = rigs.to_y_up(canonical, up).astype(np.float32)
+    arrays = {
+        "positions": canonical,
+        "frame_time_s": np.float64(motion.frame_time_s),
+        "rig": np.str_(mapping.scheme),
+        "up": np.str_(up),
+        "n_source_frames": np.int64(motion.n_frames),
+    }
+    if cache_file is not None:
+        parse_cache.write_entry(cache_file, arrays)
+    return {"file": path, "sha256": sha, "arrays": arrays, "cached": False}
+
+
+def parse_batch(paths: list[str], config: BuildConfig, cache_dir: str | None) -> list[dict[str, Any]]:
+    """Parse each path through the cache; a file that fails gives ``{"file", "error"}``."""
+    out = []
+    for path in paths:
+        try:
+            out.append(_parse_one(path, config, cache_dir))
+        except OSError as exc:
+            out.append({"file": path, "error": naming_file(path, f"cannot read the file: {exc.strerror or exc}")})
+        except (MotionwordsError, ValueError) as exc:
+            out.append({"file": path, "error": naming_file(path, str(exc))})
+    return out
+
+
+def naming_file(path: str, message: str) -> str:
+    """``message`` as a one-line error that names ``path`` (prefixed unless it already starts with it)."""
+    message = " ".join(str(message).split())
+    return message if message.startswith(str(path)) else f"{path}: {message}"
+
+
+def read_cached(result: dict[str, Any]) -> dict[str, Any]:
+    """The arrays of a :func:`parse_batch` result (they travel with it; the cache was read there)."""
+    if "arrays" in result:
+        return result["arrays"]
+    cached = parse_cache.read_entry(result["cache"])
+    if cached is None:
+        raise BvhError(f"parse cache entry {result['cache']} is missing or damaged; build again",
+                       path=result["file"])
+    return cached
+
+
+# --------------------------------------------------------------------------- features
+
+def clip_features(positions: np.ndarray, frame_time_s: float, rate_hz: float) -> np.ndarray:
+    """Relational features of canonical positions sampled every ``frame_time_s``, at ``rate_hz``.
+
+    Parameters
+    ----------
+    positions : float (n_frames, 15, 3)
+        Canonical joints, Y-up, any unit.
+    frame_time_s : float
+        Seconds between source frames.
+    rate_hz : float
+        Analysis rate.
+
+    Returns
+    -------
+    float32 (n_out, n_features)
+
+    Raises
+    ------
+    ValueError
+        The clip would resample to more than ``MAX_ANALYSIS_FRAMES`` frames (checked
+        before any work), or the resampler's own checks.
+    """
+    n_out = math.floor(max(positions.shape[0] - 1, 0) * float(frame_time_s) * float(rate_hz)) + 1
+    if not math.isfinite(frame_time_s) or n_out > MAX_ANALYSIS_FRAMES:
+        raise ValueError(f"{positions.shape[0]} frames every {frame_time_s!r} s would resample to "
+                         f"{n_out} frames at {rate_hz} Hz; at most {MAX_ANALYSIS_FRAMES} are allowed")
+    times = np.arange(positions.shape[0], dtype=np.float64) * frame_time_s
+    grid, _ = resample(positions, times, rate_hz)
+    return relational_features(grid, rate_hz)
+
+
+def featurise_batch(paths: list[str], config: BuildConfig, cache_dir: str | None) -> list[dict[str, Any]]:
+    """Parse (through the parse cache), map and featurise files: the build's per-file task.
+
+    Runs wherever the runner puts it. ``cache_dir`` is the client's; with the default
+    ``build.cache_dir = ""`` each worker uses its own default cache folder instead.
+
+    Returns
+    -------
+    list of dict
+        Per file: ``file``, ``sha256``, ``cached``, ``arrays`` (``frame_time_s``, ``rig``,
+        ``up``, ``n_source_frames``), ``features`` float32 (n_frames, 41) at
+        ``config.rate_hz``, ``poses`` (or None) and ``seconds`` (``parse``: read, hash and
+        parse or cache read; ``features``: features and poses; this worker's wall time);
+        or ``file`` and ``error`` (a message) for a file that failed.
+    """
+    from motionwords.daemon.engine.poses import clip_poses
+
+    if cache_dir is not None and not config.cache_dir:
+        cache_dir = str(default_cache_dir() / "clips")
+    out = []
+    for path in paths:
+        t_start = time.perf_counter()
+        (r,) = parse_batch([path], config, cache_dir)
+        t_parsed = time.perf_counter()
+        if "error" in r:
+            out.append(r)
+            continue
+        try:
+            arrays = read_cached(r)
+            features = clip_features(arrays["positions"], float(arrays["frame_time_s"]), config.rate_hz)
+            # The view's drawing poses (engine/poses.py, build.pose_rate_hz; 0 = none), made
+            # here so the full-rate positions never leave the worker.
+            poses = (clip_poses(arrays["positions"], float(arrays["frame_time_s"]), config.pose_rate_hz)
+                     if config.pose_rate_hz else None)
+        except (MotionwordsError, ValueError) as exc:
+            out.append({"file": r["file"], "error": str(exc)})
+            continue
+        meta = {k: v for k, v in arrays.items() if k != "positions"}
+        out.append({"file": r["file"], "sha256": r["sha256"], "cached": r.get("cached", False),
+                    "arrays": meta, "features": features, "poses": poses,
+                    "seconds": {"parse": t_parsed - t_start, "features": time.perf_counter() - t_parsed}})
+    return out

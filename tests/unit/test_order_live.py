@@ -1,0 +1,77 @@
+"""The live window's order re-ranking (engine/order.py through streams.py): on only with order.npz."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from motionwords.clients import synth
+from motionwords.daemon.build import build_index
+from motionwords.daemon.config import load_config
+from motionwords.daemon.loaded_index import Engine
+from motionwords.daemon.engine.order import OrderReranker, RerankParams
+from motionwords.daemon.engine.order_live import LiveOrder, rerank_top
+from motionwords.daemon.engine.order_store import ORDER_FILE
+from motionwords.daemon.engine.scoring_tables import TopK
+from motionwords.daemon.stream_table import StreamTable
+from motionwords.protocol.kinematics import forward_kinematics
+from motionwords.protocol.messages import Frame
+
+
+@pytest.fixture(scope="module")
+def indexes(tmp_path_factory):
+    lib = tmp_path_factory.mktemp("lib")
+    specs = [synth.ClipSpec(a, duration_s=3.0, seed=i) for i, a in enumerate(("walk", "wave", "squat", "wave"))]
+    synth.write_library(lib, specs)
+    plain = tmp_path_factory.mktemp("idx") / "plain"
+    config = load_config(None, {"build.n_words": 32, "build.n_jobs": 1,
+                                "build.cache_dir": str(tmp_path_factory.mktemp("cache"))})
+    build_index([lib], plain, config.build, labels_csv=lib / "labels.csv", progress=None)
+    ordered = plain.parent / "ordered"
+    build_index([lib], ordered, config.build, labels_csv=lib / "labels.csv", progress=None,
+                rerank=RerankParams(method="order", alpha=0.0, dims=0))
+    assert (ordered / ORDER_FILE).is_file() and not (plain / ORDER_FILE).exists()
+    # The index itself is the same; order.npz only sits beside it.
+    assert (ordered / "arrays.npz").read_bytes() == (plain / "arrays.npz").read_bytes()
+    return Engine.load(plain), Engine.load(ordered)
+
+
+def _ranks(engine, live: bool = True):
+    motion = synth.generate(synth.ClipSpec("wave", duration_s=3.0, seed=7))
+    table = StreamTable(engine, load_config(None, {"rerank.live": live}))
+    ranks = []
+    for i, p in enumerate(forward_kinematics(motion)):
+        frame = Frame(stream="s", seq=i, t=i * motion.frame_time_s, positions=p, joints=motion.skeleton.names)
+        ranks += table.handle(frame, received_s=frame.t).ranks
+    return ranks
+
+
+def test_order_file_and_rerank_live_turn_the_live_rerank_on_and_it_only_permutes_clips(indexes):
+    plain, ordered = indexes
+    assert plain.order is None and ordered.order is not None
+    before, after = _ranks(plain), _ranks(ordered)
+    assert len(before) == len(after) > 0
+    # rerank.live off (the default): the order file serves offline queries only.
+    assert [[r.clip for r in x.results] for x in _ranks(ordered, live=False)] == \
+        [[r.clip for r in x.results] for x in before]
+    moved = 0
+    for a, b in zip(before, after):
+        # Same candidates and the same scores in place (best first); only the clips' places change.
+        assert [r.score for r in a.results] == [r.score for r in b.results]
+        assert sorted(r.clip for r in a.results) == sorted(r.clip for r in b.results)
+        moved += [r.clip for r in a.results] != [r.clip for r in b.results]
+    assert moved > 0  # alpha 0: the DTW order alone, which differs from the cosine's somewhere
+
+
+def test_rerank_top_moves_clips_and_documents_keeps_scores():
+    rng = np.random.default_rng(2)
+    library = [rng.normal(size=(90, 41)) for _ in range(3)]
+    reranker = OrderReranker(RerankParams(method="order", alpha=0.0, dims=4), 30.0).fit(library)
+    live = LiveOrder(reranker, 60)
+    live.push(library[2][20:80])
+    top = TopK(np.array([0, 1, 2]), np.array([0.9, 0.8, 0.7]), np.array([5, -1, 7]))
+    starts, ends = np.array([0.0] * 8), np.array([3.0] * 8)
+    out = rerank_top(live, top, starts, ends, 30.0)
+    assert out.clips[0] == 2 and out.docs[0] == 7  # the clip the window was cut from comes first
+    assert out.scores.tolist() == [0.9, 0.8, 0.7]
+    assert sorted(zip(out.clips.tolist(), out.docs.tolist())) == [(0, 5), (1, -1), (2, 7)]
