@@ -40,6 +40,7 @@ from motionwords.clients.retrieval_metrics import (
 )
 from motionwords.daemon.build import fit_library, word_counts
 from motionwords.daemon.config import BuildConfig, config_to_dict
+from motionwords.daemon.engine.order import RerankParams, make_reranker
 from motionwords.protocol.errors import MotionwordsError, UsageError
 
 __all__ = [
@@ -63,6 +64,7 @@ def evaluate_vsm(
     holdout_column: str | None = None,
     progress: TextIO | None = None,
     runner: Any = None,
+    rerank: RerankParams | None = None,
 ) -> dict[str, Any]:
     """Retrieval quality and query time of the motion-word index (query by example).
 
@@ -91,6 +93,10 @@ def evaluate_vsm(
         Progress bar destination.
     runner : motionwords.daemon.cluster.Runner or None
         Where the folds run (one task per fold: its fit and its queries); ``None``: here.
+    rerank : RerankParams or None
+        ``[rerank]``: with a method other than ``"none"`` each fold also fits that re-ranker
+        on its library and re-orders every query's top candidates, as ``motionwords query``
+        does (the query time then includes the re-rank).
 
     Returns
     -------
@@ -102,16 +108,18 @@ def evaluate_vsm(
     """
     config = config or BuildConfig()
     folds = make_folds(clips, min_per_category, holdout_column)
-    result = summarise(clips, run_folds(clips, folds, _rank_vsm, (config, top_k), progress, "vsm", runner))
+    result = summarise(clips, run_folds(clips, folds, _rank_vsm, (config, top_k, rerank), progress, "vsm", runner))
     result["settings"] = config_to_dict(config)
+    result["rerank"] = rerank.method if rerank is not None else "none"
     return result
 
 
 def _rank_vsm(fold: Fold, clips: Sequence[Any], config: BuildConfig,
-              top_k: int | None) -> Ranking:
+              top_k: int | None, rerank: RerankParams | None = None) -> Ranking:
     """One fold by the motion-word index: fit on its library, rank its queries (a task)."""
     library = [clips[i] for i in fold.library]
     vocabulary, index, _ = fit_library(library, config)
+    reranker = make_reranker(rerank, [c.features for c in library], config.rate_hz) if rerank else None
     position = {c: p for p, c in enumerate(fold.library)}
     out = []
     for q in fold.queries:
@@ -120,8 +128,11 @@ def _rank_vsm(fold: Fold, clips: Sequence[Any], config: BuildConfig,
         # The clock covers the index alone: words are known before a live window asks.
         t0 = time.perf_counter_ns()
         hits = index.hits_from_scores(index.score_counts(counts), top_k, exclude)
-        us = (time.perf_counter_ns() - t0) / 1e3
         order = [h.clip for h in hits]
+        if reranker is not None and order:
+            ranked, _ = reranker.rerank(clips[q].features, order, [h.score for h in hits])
+            order = [int(c) for c in ranked]
+        us = (time.perf_counter_ns() - t0) / 1e3
         if top_k is None:
             seen = set(order) | ({exclude} if exclude is not None else set())
             order += [p for p in range(len(library)) if p not in seen]
@@ -136,7 +147,7 @@ def run_eval(dataset_dir: str | os.PathLike[str], labels_csv: str | os.PathLike[
              holdout_column: str | None = None, plots_dir: str | os.PathLike[str] | None = None,
              json_out: str | os.PathLike[str] | None = None, stream: TextIO | None = sys.stdout,
              progress: TextIO | None = sys.stderr, dtw_band: int | float | None = 0.1, dtw_step: int = 1,
-             scheduler: str | None = None) -> dict[str, Any]:
+             scheduler: str | None = None, rerank: RerankParams | None = None) -> dict[str, Any]:
     """Evaluate a labelled BVH folder: load, evaluate VSM (and DTW), print, plot, save.
 
     Parameters
@@ -160,6 +171,8 @@ def run_eval(dataset_dir: str | os.PathLike[str], labels_csv: str | os.PathLike[
         Where the per-file work, the folds and the DTW queries run: a Dask scheduler address,
         ``local``, ``pool``, ``serial`` (``motionwords.daemon.cluster.open_runner``). Only
         the measured query times depend on it.
+    rerank : RerankParams or None
+        The ``[rerank]`` section (``--set rerank.method=order``): as :func:`evaluate_vsm`.
 
     Returns
     -------
@@ -181,7 +194,7 @@ def run_eval(dataset_dir: str | os.PathLike[str], labels_csv: str | os.PathLike[
     result.update(protocol="leave-one-out" if holdout_column is None else f"hold-out by {holdout_column}",
                   min_per_category=min_per_category)
     result.update(_run_methods(clips, config, baseline, min_per_category, holdout_column, dtw_band, dtw_step,
-                               progress, scheduler, n_files))
+                               progress, scheduler, n_files, rerank))
     result["plots"], result["plots_note"] = write_plots(result, plots_dir) if plots_dir else ([], "")
     if json_out is not None:
         write_json(Path(json_out), result)
@@ -193,7 +206,8 @@ def run_eval(dataset_dir: str | os.PathLike[str], labels_csv: str | os.PathLike[
 
 def _run_methods(clips: list[Any], config: BuildConfig, baseline: str | None, min_per_category: int,
                  holdout_column: str | None, dtw_band: int | float | None, dtw_step: int,
-                 progress: TextIO | None, scheduler: str | None, n_files: int) -> dict[str, Any]:
+                 progress: TextIO | None, scheduler: str | None, n_files: int,
+                 rerank: RerankParams | None = None) -> dict[str, Any]:
     """``runner``, ``vsm`` (and ``dtw``, ``dtw_vsm_time_ratio``): each method over the same folds."""
     from motionwords.daemon.cluster import open_runner
 
@@ -204,7 +218,7 @@ def _run_methods(clips: list[Any], config: BuildConfig, baseline: str | None, mi
     with open_runner(scheduler, n_jobs=config.n_jobs, n_tasks=n_tasks) as runner:
         out["runner"] = runner.describe()
         out["vsm"] = evaluate_vsm(clips, config, min_per_category, holdout_column=holdout_column,
-                                  progress=progress, runner=runner)
+                                  progress=progress, runner=runner, rerank=rerank)
         if baseline == "dtw":
             out["dtw"] = evaluate_dtw(clips, min_per_category=min_per_category, band=dtw_band, step=dtw_step,
                                       holdout_column=holdout_column, progress=progress, runner=runner)
@@ -291,8 +305,10 @@ def run(args: argparse.Namespace) -> int:
     """Evaluate and print the report (``--json``, ``--plots``: also write them); 0, or raise."""
     from motionwords.daemon.config import load_config, parse_overrides
 
-    overrides = {k if k.startswith("build.") else f"build.{k}": v for k, v in parse_overrides(args.overrides).items()}
-    config = load_config(args.config, overrides).build
+    overrides = {k if k.startswith(("build.", "rerank.")) else f"build.{k}": v
+                 for k, v in parse_overrides(args.overrides).items()}
+    loaded = load_config(args.config, overrides)
+    config = loaded.build
     band = _parse_band(args.dtw_band)
     if not Path(args.dataset).is_dir():
         raise MotionwordsError(f"DATASET_DIR {args.dataset!r} is not a folder")
@@ -303,7 +319,8 @@ def run(args: argparse.Namespace) -> int:
         run_eval(args.dataset, labels, baseline=args.baseline, config=config,
                  min_per_category=args.min_per_category, holdout_column=args.holdout,
                  plots_dir=args.plots, json_out=args.json, dtw_band=band, dtw_step=args.dtw_step,
-                 stream=sys.stdout, progress=None if args.quiet else sys.stderr, scheduler=args.scheduler)
+                 stream=sys.stdout, progress=None if args.quiet else sys.stderr, scheduler=args.scheduler,
+                 rerank=loaded.rerank)
     except ValueError as exc:  # a setting the evaluators refuse, from a library below
         raise MotionwordsError(str(exc)) from exc
     return 0

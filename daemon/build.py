@@ -184,7 +184,8 @@ def load_clips(
     scheduler address or ``local``/``pool``/``serial`` (see ``cluster.open_runner``).
     """
     files = [str(p) for p in paths]
-    cache_dir = str(Path(config.cache_dir) if config.cache_dir else default_cache_dir() / "clips") if use_cache else None
+    cache_dir = (str(Path(config.cache_dir) if config.cache_dir else default_cache_dir() / "clips")
+                 if use_cache else None)
     results = featurise_files(files, config, cache_dir, progress=progress, scheduler=scheduler)
     clips: list[ClipData] = []
     failures: list[BuildFailure] = []

@@ -25,8 +25,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from motionwords.daemon.config import Config
-from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.live_rules import StreamState, burst_tokens
+from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.streams import LiveParams, Outputs, Step, StreamPipeline, Words, feature_rows, step_words
 from motionwords.protocol import rigs
 from motionwords.protocol.errors import InvalidFrame, LimitExceeded, ProtocolError, RigError

@@ -23,11 +23,11 @@ from numpy.typing import NDArray
 from motionwords.daemon.config import Config, WindowConfig
 from motionwords.daemon.engine.assign import WordAssigner
 from motionwords.daemon.engine.features import N_JOINTS
-from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.engine.matching import Matcher, MatchEvent, MatchParams, candidates_from_top
 from motionwords.daemon.engine.order_live import LiveOrder, rerank_top
 from motionwords.daemon.engine.stream_features import GridStep, StreamFeaturizer, finish_many
 from motionwords.daemon.engine.window import WindowScorer
+from motionwords.daemon.loaded_index import Engine
 from motionwords.protocol import rigs
 from motionwords.protocol.errors import InvalidFrame
 from motionwords.protocol.messages import Event, Frame, Rank, RankEntry, Skeleton

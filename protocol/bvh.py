@@ -4,8 +4,9 @@ This module reads and writes the BioVision Hierarchy format (0 to 6 channels per
 any rotation order per joint, position channels in any order, End Sites, LF/CRLF/CR
 line ends, tabs) and finds BVH files under folders. The HIERARCHY section's parser and
 :class:`Skeleton` live in :mod:`motionwords.protocol.bvh_hierarchy` (importable from here
-too), the MOTION block's numbers in :mod:`motionwords.protocol.bvh_frames`, world joint positions in :mod:`motionwords.protocol.kinematics`, joint *names* (rig
-mapping, up axis) in :mod:`motionwords.protocol.rigs`.
+too), the MOTION block's numbers in :mod:`motionwords.protocol.bvh_frames`, world joint
+positions in :mod:`motionwords.protocol.kinematics`, joint *names* (rig mapping, up axis)
+in :mod:`motionwords.protocol.rigs`.
 """
 
 from __future__ import annotations
@@ -25,8 +26,9 @@ from motionwords.protocol.bvh_hierarchy import CHANNEL_NAMES, Skeleton, parse_hi
 from motionwords.protocol.errors import BvhError
 from motionwords.protocol.safe_files import open_regular, scan_paths
 
-__all__ = ["CHANNEL_NAMES", "Skeleton", "Motion", "parse_bvh", "parse_bvh_bytes", "read_bvh", "format_bvh", "write_bvh", "find_bvh_files",
-           "scan_bvh_paths", "MIN_FRAME_TIME_S", "MAX_FRAME_TIME_S", "MAX_DURATION_S", "MAX_BVH_BYTES"]
+__all__ = ["CHANNEL_NAMES", "Skeleton", "Motion", "parse_bvh", "parse_bvh_bytes", "read_bvh", "format_bvh",
+           "write_bvh", "find_bvh_files", "scan_bvh_paths", "MIN_FRAME_TIME_S", "MAX_FRAME_TIME_S", "MAX_DURATION_S",
+           "MAX_BVH_BYTES"]
 
 #: ``Frame Time`` accepted, seconds: 1 MHz to 1 frame a second covers every capture system;
 #: anything else is a broken or hostile file, and a huge frame time would make the resampled

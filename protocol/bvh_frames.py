@@ -21,7 +21,8 @@ from motionwords.protocol.errors import BvhError
 __all__ = ["parse_frames"]
 
 
-def parse_frames(body: bytes, first_line: int, n_frames: int, skeleton: Skeleton, path: str | None) -> NDArray[np.float64]:
+def parse_frames(body: bytes, first_line: int, n_frames: int, skeleton: Skeleton,
+                 path: str | None) -> NDArray[np.float64]:
     """Channel values of the MOTION block ``body`` (frame lines, maybe trailing blanks).
 
     ``first_line`` is the line number of its first line, ``n_frames`` the declared
@@ -70,7 +71,8 @@ def _read_numbers(body: bytes) -> NDArray[np.float64] | None:
             return None
 
 
-def _scan_frames(body: bytes, first_line: int, n_frames: int, skeleton: Skeleton, path: str | None) -> NDArray[np.float64]:
+def _scan_frames(body: bytes, first_line: int, n_frames: int, skeleton: Skeleton,
+                 path: str | None) -> NDArray[np.float64]:
     """Line-by-line parse (slow path): raises on the first bad line, else the values."""
     n_channels = skeleton.n_channels
     rows: list[NDArray[np.float64]] = []
@@ -87,8 +89,8 @@ def _scan_frames(body: bytes, first_line: int, n_frames: int, skeleton: Skeleton
                            path=path, line=line_no)
         bad = np.flatnonzero(~np.isfinite(row))
         if bad.size:
-            raise BvhError(f"non-finite value {text.split()[bad[0]]!r} in channel {_channel_label(skeleton, int(bad[0]))}",
-                           path=path, line=line_no)
+            raise BvhError(f"non-finite value {text.split()[bad[0]]!r} in channel "
+                           f"{_channel_label(skeleton, int(bad[0]))}", path=path, line=line_no)
         rows.append(row)
         last_line = line_no
     if len(rows) < n_frames:

@@ -159,7 +159,8 @@ class _HierarchyParser:
             self._close(j)
             return bool(self.stack)
         else:
-            where = "an End Site" if j == _END_SITE else f"joint {self.names[j]!r}" if j is not None else "the ROOT line"
+            where = ("an End Site" if j == _END_SITE
+                     else f"joint {self.names[j]!r}" if j is not None else "the ROOT line")
             raise self.fail(f"unexpected {word!r} inside {where}", self.i)
         return True
 
@@ -196,7 +197,8 @@ class _HierarchyParser:
     def _channel_name(self, word: str, joint: str, at: int) -> str:
         name = CHANNEL_NAMES.get(word.lower())
         if name is None:
-            raise self.fail(f"unknown channel {word!r} for joint {joint!r} (expected {', '.join(CHANNEL_NAMES.values())};"
+            raise self.fail(f"unknown channel {word!r} for joint {joint!r} "
+                            f"(expected {', '.join(CHANNEL_NAMES.values())};"
                             " or the CHANNELS count is too large)", at)
         return name
 

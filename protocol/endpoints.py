@@ -49,7 +49,8 @@ def parse_host_port(text: str, *, key: str = "address", port_zero: bool = True,
     >>> parse_host_port("localhost:70000", key="osc.listen")
     Traceback (most recent call last):
     ...
-    motionwords.protocol.errors.ConfigError: config key 'osc.listen': must be HOST:PORT with a port in 0..65535, got 'localhost:70000'
+    motionwords.protocol.errors.ConfigError: config key 'osc.listen': must be HOST:PORT with a port in 0..65535,
+    got 'localhost:70000'
     """
     lowest = 0 if port_zero else 1
     rule = f"HOST:PORT with a port in {lowest}..65535"

@@ -67,8 +67,8 @@ def forward_kinematics(motion: Motion) -> NDArray[np.float32]:
     sk = motion.skeleton
     values = np.asarray(motion.values)
     if values.ndim != 2 or values.shape[1] != sk.n_channels or not np.issubdtype(values.dtype, np.number):
-        raise BvhError(f"values must be numbers of shape (n_frames, {sk.n_channels}), got {values.dtype} {values.shape}",
-                       path=motion.path)
+        raise BvhError(f"values must be numbers of shape (n_frames, {sk.n_channels}), "
+                       f"got {values.dtype} {values.shape}", path=motion.path)
     if np.shape(sk.offsets) != (sk.n_joints, 3):
         raise BvhError(f"offsets must be ({sk.n_joints}, 3), got {np.shape(sk.offsets)}", path=motion.path)
     try:

@@ -139,7 +139,8 @@ def validate_skeleton(skeleton: Any, joints: Any, limits: Limits = DEFAULT_LIMIT
     >>> validate_skeleton("rig-a", ["hips", "hips"])
     Traceback (most recent call last):
     ...
-    motionwords.protocol.errors.InvalidFrame: skeleton 'rig-a': joint names must be unique; 'hips' appears twice, got ('hips', 'hips')
+    motionwords.protocol.errors.InvalidFrame: skeleton 'rig-a': joint names must be unique; 'hips' appears twice,
+    got ('hips', 'hips')
     """
     sk = check_id("declare_skeleton", "skeleton", skeleton)
     check_len(sk, "skeleton id", limits.max_name_len, "max_name_len")

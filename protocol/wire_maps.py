@@ -221,7 +221,8 @@ def _rank(m: dict[str, Any], limits: Limits) -> Rank:
 
 
 def _event(m: dict[str, Any], limits: Limits) -> Event:
-    return Event(stream=_get(m, "stream", "event"), kind=_get(m, "kind", "event"), event_id=_get(m, "event_id", "event"),
+    return Event(stream=_get(m, "stream", "event"), kind=_get(m, "kind", "event"),
+                 event_id=_get(m, "event_id", "event"),
                  clip=_get(m, "clip", "event"), name=_get(m, "name", "event"), label=m.get("label"),
                  score=_get(m, "score", "event"), t=_get(m, "t", "event"), duration_s=m.get("duration_s"))
 

@@ -5,10 +5,10 @@ example and the live window all map frames to words through :class:`VocabularyKe
 (one vocabulary) or :class:`FusedKernel` (several vocabularies over column blocks, one
 matrix product for all of them), and :class:`WordAssigner` applies the rule of how a
 library counts its words (``VocabularySet.uses_weighted_words``: hard words of one plain
-vocabulary, else the soft words of every block). The kernels trust their input: float64 rows ``(n_frames, n_features)``, finite, of
-the right width; ``Vocabulary.transform`` / ``VocabularySet.transform`` validate with
-:func:`as_features` and call them. Fitting the vocabularies (k-means) lives in
-``vocabulary.py`` and ``vocabularies.py``; this module is numpy only.
+vocabulary, else the soft words of every block). The kernels trust their input: float64
+rows ``(n_frames, n_features)``, finite, of the right width; ``Vocabulary.transform`` /
+``VocabularySet.transform`` validate with :func:`as_features` and call them. Fitting the
+vocabularies (k-means) lives in ``vocabulary.py`` and ``vocabularies.py``; this module is numpy only.
 """
 
 from __future__ import annotations

@@ -242,7 +242,8 @@ class MotionIndex:
             # Small: one gather over the words' posting slices, one weighted bincount.
             pos = ranges(starts, lengths)
             contrib = self.weights_[pos] * np.repeat(q, lengths)
-            scores = np.bincount(self.docs_[pos], weights=contrib, minlength=self.n_docs_).astype(np.float64, copy=False)
+            scores = np.bincount(self.docs_[pos], weights=contrib,
+                                 minlength=self.n_docs_).astype(np.float64, copy=False)
         else:
             # Large: word by word into the scores (ids are distinct within a word, so the
             # fancy += is exact), without materialising every touched position.

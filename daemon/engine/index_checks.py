@@ -107,7 +107,8 @@ def declared_nbytes(records: Any, specs: dict[str, tuple[str, str]], fail: Fail)
             raise fail(f"'arrays.{key}.shape' must be a list of 1 to {_MAX_NDIM} integers >= 0; "
                        f"got {shape!r:.80}")
         if record.get("dtype") != dtype:
-            raise fail(f"array {key} has dtype {record.get('dtype')!s:.40} in the manifest; the format requires {dtype}")
+            raise fail(f"array {key} has dtype {record.get('dtype')!s:.40} in the manifest; "
+                       f"the format requires {dtype}")
         total += math.prod(shape) * np.dtype(dtype).itemsize  # Python ints: no overflow
         if total > MAX_ARRAYS_BYTES:
             raise fail(f"the manifest declares more than {MAX_ARRAYS_BYTES} bytes of arrays "

@@ -17,8 +17,10 @@ part of a clip: free start and end in the clip), around the span of the candidat
 document; the clips change places, the ranking's scores stay in place (best first).
 
 ``order_store.py`` writes and reads the library side beside an index (``order.npz``).
-Everything is behind ``[rerank]`` (:class:`RerankParams`); ``method = "none"`` (the
-default) builds nothing and changes no output.
+Everything is behind ``[rerank]`` (:class:`RerankParams`). The default, ``method = "order"``
+with ``live = false``, re-ranks offline queries (``motionwords query``, ``eval``) and leaves
+the live window's order to the cosine; ``method = "none"`` builds nothing and keeps the
+cosine order everywhere.
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ class RerankParams:
     Parameters
     ----------
     method : {"none", "order", "dtw"}
-        ``"none"`` (default) keeps the cosine order.
+        ``"order"`` (default) the reduced DTW of this module; ``"none"`` keeps the cosine order.
     n_candidates : int in [2, 200]
         Best cosine candidates re-ordered (offline; live: the candidates of each hop).
     alpha : float in [0, 1]
@@ -75,7 +77,7 @@ class RerankParams:
         index's ``order.npz`` whenever it is there.
     """
 
-    method: str = "none"
+    method: str = "order"
     n_candidates: int = 20
     alpha: float = 0.5
     fusion: str = "minmax"

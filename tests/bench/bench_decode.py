@@ -88,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--joints", type=int, default=24)
     parser.add_argument("--frames", type=int, default=2000)
     parser.add_argument("--rounds", type=int, default=7, help="alternations of base and this tree")
-    parser.add_argument("--repeat", type=int, default=5, help="timings of each 50-frame chunk per round; the minimum is kept")
+    parser.add_argument("--repeat", type=int, default=5,
+                        help="timings of each 50-frame chunk per round; the minimum is kept")
     parser.add_argument("--base", type=Path, help="a frozen tree with its own .venv, timed the same way")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -113,13 +114,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f"decode_frame, {args.joints} named joints, {args.frames} frames x {args.repeat} x {args.rounds} rounds; "
           f"Python {sys.version.split()[0]}, numpy {np.__version__}")
     for name, r in best.items():
-        print(f"  {name:5s} {r['tree']}: decode {r['decode_s'] * 1e6:6.2f} us/frame = {1 / r['decode_s']:8.0f} frames/s; "
+        print(f"  {name:5s} {r['tree']}: decode {r['decode_s'] * 1e6:6.2f} us/frame = "
+              f"{1 / r['decode_s']:8.0f} frames/s; "
               f"bare msgpack.unpackb {r['unpack_s'] * 1e6:5.2f} us ({r['unpack_s'] / r['decode_s']:.0%} of decode); "
-              f"OSC bundle -> Frame (OscFrameAssembler.feed) {r['osc_s'] * 1e6:6.1f} us = {1 / r['osc_s']:6.0f} frames/s")
+              f"OSC bundle -> Frame (OscFrameAssembler.feed) {r['osc_s'] * 1e6:6.1f} us = "
+              f"{1 / r['osc_s']:6.0f} frames/s")
     if "base" in best:
         ratio = best["base"]["decode_s"] / best["this"]["decode_s"]
         osc_ratio = best["base"]["osc_s"] / best["this"]["osc_s"]
-        print(f"  this tree decodes {ratio:.2f}x the frames/s of base over ZeroMQ, {osc_ratio:.2f}x over OSC (same run)")
+        print(f"  this tree decodes {ratio:.2f}x the frames/s of base over ZeroMQ, "
+              f"{osc_ratio:.2f}x over OSC (same run)")
     return 0
 
 

@@ -268,7 +268,8 @@ def ranking(scores: np.ndarray, allowed: np.ndarray) -> np.ndarray:
     return ids[np.lexsort((ids, -scores[ids]))]
 
 
-def rerank_order(reranker: DtwReranker | OrderReranker, features: np.ndarray, order: np.ndarray, scores: np.ndarray) -> np.ndarray:
+def rerank_order(reranker: DtwReranker | OrderReranker, features: np.ndarray, order: np.ndarray,
+                 scores: np.ndarray) -> np.ndarray:
     clips, _ = reranker.rerank(features, order[: reranker.n_candidates], scores[order[: reranker.n_candidates]])
     return np.concatenate([clips, order[reranker.n_candidates:]])
 

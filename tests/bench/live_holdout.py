@@ -42,10 +42,10 @@ from motionwords.clients.schedule import load_sources
 from motionwords.daemon.build import fit_library, load_clips, read_labels
 from motionwords.daemon.config import config_to_dict, load_config, parse_overrides
 from motionwords.daemon.engine.features import FEATURE_NAMES
-from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.engine.order import OrderReranker
 from motionwords.daemon.engine.order_store import save_order
 from motionwords.daemon.engine.store import save_index
+from motionwords.daemon.loaded_index import Engine
 from motionwords.protocol.messages import Event, Rank
 
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "bandai1"

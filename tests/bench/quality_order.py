@@ -277,7 +277,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", default="0,1")
     parser.add_argument("--reps", default=",".join(REPS), help=f"representations (default all: {', '.join(REPS)})")
-    parser.add_argument("--time", default="", help="configurations to time (rep/kK/fusionALPHA, e.g. o5-d8/k20/minmax0.5)")
+    parser.add_argument("--time", default="",
+                        help="configurations to time (rep/kK/fusionALPHA, e.g. o5-d8/k20/minmax0.5)")
     parser.add_argument("--holdout", default="", help="configurations for the real bandai1 style hold-out ('vsm' too)")
     parser.add_argument("--live-cost", default="", metavar="DIMS", help="live re-rank cost per hop for these "
                         "dims (comma-separated, e.g. 0,8), 5 Hz, bandai1")

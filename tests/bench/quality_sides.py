@@ -102,7 +102,8 @@ def main() -> None:
                     figures.setdefault((cross, lab), []).append(fig)
         for (cross, lab), figs in figures.items():
             shares = {k: np.mean([f[2][k] for f in figs]) for k in COLUMNS + ("other",)}
-            print(f"  {'cross-style' if cross else 'leave-one-out':<13} {lab:<7} AP {np.mean([f[0] for f in figs]):.3f} "
+            print(f"  {'cross-style' if cross else 'leave-one-out':<13} {lab:<7} "
+                  f"AP {np.mean([f[0] for f in figs]):.3f} "
                   f"P@10 {np.mean([f[1] for f in figs]):.3f}   top 10: "
                   + " ".join(f"{shares[k]:.2f}" for k in COLUMNS + ("other",)))
         # The generated library is small (30 clips): the vocabularies shrink to its size.

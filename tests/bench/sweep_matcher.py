@@ -33,8 +33,8 @@ from motionwords.clients.schedule import load_sources
 from motionwords.daemon import streams
 from motionwords.daemon.build import load_clips, read_labels
 from motionwords.daemon.config import load_config, parse_overrides
-from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.engine.matching import Matcher, MatchParams
+from motionwords.daemon.loaded_index import Engine
 from motionwords.protocol.messages import Event
 
 HERE = Path(__file__).resolve().parent

@@ -247,7 +247,8 @@ def test_text_variants_parse_like_the_plain_file(variant) -> None:
     _assert_same_motion(parse_bvh(variant(GOOD)), parse_bvh(GOOD))
 
 
-@pytest.mark.parametrize(("spelling", "seconds"), [(".0083333", 0.0083333), ("3.3e-2", 0.033), ("1E-1", 0.1), ("0.05", 0.05)])
+@pytest.mark.parametrize(("spelling", "seconds"),
+                         [(".0083333", 0.0083333), ("3.3e-2", 0.033), ("1E-1", 0.1), ("0.05", 0.05)])
 def test_frame_time_spellings(spelling: str, seconds: float) -> None:
     assert parse_bvh(GOOD.replace("0.0333333", spelling)).frame_time_s == seconds
 

@@ -207,7 +207,8 @@ def test_from_arrays_round_trip_and_rejections() -> None:
     bad_docs[0] = docs.n_docs
     unsorted = index.docs_.copy()
     w = int(np.argmax(np.diff(index.indptr_)))
-    unsorted[index.indptr_[w]], unsorted[index.indptr_[w] + 1] = unsorted[index.indptr_[w] + 1], unsorted[index.indptr_[w]]
+    unsorted[index.indptr_[w]], unsorted[index.indptr_[w] + 1] = (unsorted[index.indptr_[w] + 1],
+                                                                  unsorted[index.indptr_[w]])
     bad_indptr = index.indptr_.copy()
     bad_indptr[-1] += 1
     for change, match in [({"docs": bad_docs}, "n_docs"), ({"docs": unsorted}, "ascend"),

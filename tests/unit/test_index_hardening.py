@@ -27,15 +27,16 @@ from motionwords.daemon import cli
 from motionwords.daemon.build import build_index
 from motionwords.daemon.config import build_config_from_index, load_config
 from motionwords.daemon.engine import index_checks, store
-from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.engine.store import load_index
+from motionwords.daemon.loaded_index import Engine
 from motionwords.protocol.errors import ConfigError, IndexFormatError
 
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory) -> Path:
     lib = tmp_path_factory.mktemp("lib")
-    synth.write_library(lib, [synth.ClipSpec(a, duration_s=3.0, seed=i) for i, a in enumerate(("walk", "wave", "squat"))])
+    synth.write_library(lib, [synth.ClipSpec(a, duration_s=3.0, seed=i)
+                              for i, a in enumerate(("walk", "wave", "squat"))])
     out = tmp_path_factory.mktemp("idx") / "index"
     config = load_config(None, {"build.n_words": 16, "build.limb_words": 16, "build.root_words": 8,
                                 "build.n_jobs": 1,

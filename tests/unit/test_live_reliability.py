@@ -12,9 +12,9 @@ import pytest
 from motionwords.clients import synth
 from motionwords.daemon.build import build_index
 from motionwords.daemon.config import load_config
-from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.engine.resample import grid_count
 from motionwords.daemon.live_rules import MAX_ORDER_REFUSALS, MAX_SEQ_GAP, MAX_TIME_REFUSALS
+from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.service_control import display_path, params_from, peek_id
 from motionwords.daemon.stream_table import StreamTable
 from motionwords.daemon.streams import LiveParams

@@ -8,11 +8,11 @@ import pytest
 from motionwords.clients import synth
 from motionwords.daemon.build import build_index
 from motionwords.daemon.config import load_config
-from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.engine.order import OrderReranker, RerankParams
 from motionwords.daemon.engine.order_live import LiveOrder, rerank_top
 from motionwords.daemon.engine.order_store import ORDER_FILE
 from motionwords.daemon.engine.scoring_tables import TopK
+from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.stream_table import StreamTable
 from motionwords.protocol.kinematics import forward_kinematics
 from motionwords.protocol.messages import Frame

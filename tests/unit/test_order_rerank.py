@@ -123,9 +123,10 @@ def test_c_and_numpy_costs_agree_and_fits_repeat(monkeypatch):
     np.testing.assert_allclose(first, expected, rtol=1e-9)
 
 
-def test_params_are_checked_and_default_off():
-    assert load_config(None).rerank.method == "none"
-    assert make_reranker(RerankParams(), [np.zeros((3, 41))], 30.0) is None
+def test_params_are_checked_and_default_offline_only():
+    # Default: re-rank offline queries, leave the live window to the cosine.
+    assert load_config(None).rerank.method == "order" and load_config(None).rerank.live is False
+    assert make_reranker(RerankParams(method="none"), [np.zeros((3, 41))], 30.0) is None
     for bad in ({"method": "fast"}, {"fusion": "mean"}, {"columns": "arms"}, {"n_candidates": 1},
                 {"dims": 42}, {"alpha": 1.5}, {"rate_hz": 0.0}, {"band": 0.0}, {"n_candidates": True}):
         with pytest.raises(ValueError, match="rerank"):

@@ -13,7 +13,8 @@ import pytest
 from motionwords.protocol.bvh import parse_bvh, parse_bvh_bytes
 from motionwords.protocol.errors import BvhError
 
-HEAD = "HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 3 Xposition Yrotation Zrotation\n}\nMOTION\nFrames: 2\nFrame Time: 0.5\n"
+HEAD = ("HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 3 Xposition Yrotation Zrotation\n}\n"
+        "MOTION\nFrames: 2\nFrame Time: 0.5\n")
 
 
 @pytest.mark.parametrize("block, expected", [

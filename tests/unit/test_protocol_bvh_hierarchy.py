@@ -31,7 +31,8 @@ def _open_block(tokens: list[str]) -> str:
     for k, tok in enumerate(tokens):
         if tok == "{":
             prev = tokens[k - 1]
-            depth_names.append("an End Site" if prev == "Site" else "joint 'Left Arm'" if prev == "Arm" else "joint 'Hips'")
+            depth_names.append("an End Site" if prev == "Site"
+                               else "joint 'Left Arm'" if prev == "Arm" else "joint 'Hips'")
         elif tok == "}":
             depth_names.pop()
     return depth_names[-1] if depth_names else "the ROOT line"
@@ -66,4 +67,5 @@ def test_a_channel_count_int_cannot_read_is_a_bvh_error():
     with pytest.raises(BvhError, match=r"CHANNELS count must be an integer 0\.\.6, got '²'"):
         parse_hierarchy("HIERARCHY ROOT a { OFFSET 0 0 0 CHANNELS ² Xrotation }", True)
     # Digits int() reads (any script's decimals) keep working.
-    assert parse_hierarchy("HIERARCHY ROOT a { OFFSET 0 0 0 CHANNELS \u0661 Xrotation }", True).channels == (("Xrotation",),)
+    assert (parse_hierarchy("HIERARCHY ROOT a { OFFSET 0 0 0 CHANNELS \u0661 Xrotation }", True).channels
+            == (("Xrotation",),))

@@ -30,7 +30,8 @@ VECTORS = json.loads((Path(__file__).resolve().parent.parent / "vectors" / "stre
 @pytest.fixture(scope="module")
 def engine(tmp_path_factory):
     lib = tmp_path_factory.mktemp("lib")
-    synth.write_library(lib, [synth.ClipSpec(a, duration_s=3.0, seed=i) for i, a in enumerate(("walk", "wave", "squat"))])
+    synth.write_library(lib, [synth.ClipSpec(a, duration_s=3.0, seed=i)
+                              for i, a in enumerate(("walk", "wave", "squat"))])
     out = tmp_path_factory.mktemp("idx") / "index"
     config = load_config(None, {"build.n_words": 32, "build.n_jobs": 1,
                                 "build.cache_dir": str(tmp_path_factory.mktemp("cache"))})

@@ -26,8 +26,8 @@ from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, ru
 from motionwords.clients import synth
 from motionwords.daemon.build import build_index
 from motionwords.daemon.config import load_config
-from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.live_rules import MAX_SEQ_GAP
+from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.stream_table import MAX_TIME_S, StreamTable
 from motionwords.protocol.errors import ProtocolError
 from motionwords.protocol.kinematics import forward_kinematics
