@@ -11,6 +11,7 @@ import io
 import json
 import os
 import tempfile
+import zipfile
 from dataclasses import asdict
 from pathlib import Path
 
@@ -71,12 +72,21 @@ def load_order(directory: str | os.PathLike[str], n_clips: int, rate_hz: float) 
         return IndexFormatError(f"{ORDER_FILE}: {message}", path=str(path))
 
     try:
-        with np.load(io.BytesIO(read_regular(path, _MAX_ORDER_BYTES)), allow_pickle=False) as npz:
+        data = read_regular(path, _MAX_ORDER_BYTES)
+        with zipfile.ZipFile(io.BytesIO(data)) as zf:
+            # Inflated sizes are declared before anything is inflated (zipfile reads no more
+            # than the declared size): a small deflated member cannot expand past the cap.
+            inflated = sum(info.file_size for info in zf.infolist())
+        if inflated > _MAX_ORDER_BYTES:
+            raise ValueError(f"its arrays inflate to {inflated} bytes; the limit is {_MAX_ORDER_BYTES}")
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in ("index_sha256", "params", "step", "shift", "scale", "axes", "lengths",
                                           "frames")}
         params = RerankParams(**json.loads(arrays["params"].tobytes().decode()))
         written_for = arrays["index_sha256"].tobytes().decode()
-    except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
+        if arrays["step"].size != 1:
+            raise ValueError(f"step must hold one value, got {arrays['step'].size}")
+    except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError, zipfile.BadZipFile) as exc:
         raise fail(f"unreadable ({exc})") from exc
     try:
         index_sha = _index_sha256(Path(directory))

@@ -135,7 +135,7 @@ def test_params_are_checked_and_default_offline_only():
         load_config(None, {"rerank.method": "fast"})
 
 
-def test_saved_reranker_loads_to_the_same_costs_and_bad_files_are_refused(tmp_path):
+def test_saved_reranker_loads_to_the_same_costs_and_bad_files_are_refused(tmp_path, monkeypatch):
     import json
 
     from motionwords.daemon.engine.order_store import ORDER_FILE, load_order, save_order
@@ -160,6 +160,25 @@ def test_saved_reranker_loads_to_the_same_costs_and_bad_files_are_refused(tmp_pa
     (tmp_path / "manifest.json").write_text(json.dumps({"arrays_sha256": "b" * 64}))  # a rebuilt index
     with pytest.raises(IndexFormatError, match="another index"):
         load_order(tmp_path, 5, 30.0)
+    (tmp_path / "manifest.json").write_text(json.dumps({"arrays_sha256": "a" * 64}))
+    good = (tmp_path / ORDER_FILE).read_bytes()
+    with np.load(tmp_path / ORDER_FILE, allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    np.savez(tmp_path / ORDER_FILE, **{**arrays, "step": np.zeros(0, dtype=np.int64)})
+    with pytest.raises(IndexFormatError, match="step must hold one value"):
+        load_order(tmp_path, 5, 30.0)
+    import zipfile
+
+    # A zip bomb: 300 MB of zeros deflate to about 300 kB; refused before anything inflates.
+    with zipfile.ZipFile(tmp_path / ORDER_FILE, "w", zipfile.ZIP_DEFLATED) as zf:
+        with zf.open("frames.npy", "w", force_zip64=True) as member:
+            for _ in range(300):
+                member.write(bytes(1 << 20))
+    monkeypatch.setattr("motionwords.daemon.engine.order_store._MAX_ORDER_BYTES", 100 << 20)
+    with pytest.raises(IndexFormatError, match="inflate to"):
+        load_order(tmp_path, 5, 30.0)
+    (tmp_path / ORDER_FILE).write_bytes(good)
+    assert load_order(tmp_path, 5, 30.0) is not None
     (tmp_path / ORDER_FILE).write_bytes(b"not an npz")
     with pytest.raises(IndexFormatError, match="unreadable"):
         load_order(tmp_path, 5, 30.0)
