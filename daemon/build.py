@@ -4,7 +4,7 @@ This module composes the engine for offline work: it finds files, reads labels, 
 per-file task (``parse_files.featurise_batch``: parse through the parse cache, map the rig,
 compute relational features at the analysis rate) on a runner (``cluster.py``: this process,
 a process pool or Dask), turns the results into :class:`ClipData` (labels, unique ids,
-checks), fits the vocabularies and the index (:func:`fit_library`) and saves them. A bad file
+checks), fits the vocabularies and the index (:func:`fit_library`, ``build_fit.py``) and saves them. A bad file
 is reported and skipped (``strict`` makes it fatal). The numeric work itself lives in
 ``motionwords.daemon.engine``; nothing here opens a socket.
 """
@@ -23,16 +23,14 @@ from typing import Any, TextIO
 import numpy as np
 
 from motionwords.daemon import cluster
+from motionwords.daemon.build_fit import fit_library, vocabulary_blocks, word_counts
 from motionwords.daemon.config import BuildConfig, config_to_dict
-from motionwords.daemon.engine.documents import make_documents
-from motionwords.daemon.engine.features import FEATURE_NAMES, N_FEATURES, N_POSE_FEATURES, column_weights
-from motionwords.daemon.engine.index import MotionIndex
+from motionwords.daemon.engine.features import FEATURE_NAMES
 from motionwords.daemon.engine.index_checks import MAX_CLIP_NAME_LEN
 from motionwords.daemon.engine.order import OrderReranker, RerankParams
 from motionwords.daemon.engine.order_store import ORDER_FILE, save_order
 from motionwords.daemon.engine.poses import PoseSet
 from motionwords.daemon.engine.store import save_index
-from motionwords.daemon.engine.vocabularies import Block, VocabularySet, fit_vocabulary_set
 from motionwords.daemon.parse_files import default_cache_dir, featurise_batch, naming_file
 from motionwords.daemon.progress import Progress
 from motionwords.protocol.bvh import find_bvh_files, scan_bvh_paths
@@ -120,6 +118,8 @@ class BuildSummary:
     n_stop_words: int = 0
     n_docs: int = 0
     n_cached: int = 0
+    #: Clips whose features and poses came from the parse cache too (``parse_files.feature_settings`` equal).
+    n_features_cached: int = 0
     failures: list[BuildFailure] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     #: Seconds the workers spent, summed over files: ``parse`` (read + parse or cache read), ``features``.
@@ -194,6 +194,7 @@ def load_clips(
         r = results[path]
         if summary is not None and "error" not in r:
             summary.n_cached += bool(r.get("cached"))
+            summary.n_features_cached += bool(r.get("features_cached"))
             for stage, s in r.get("seconds", {}).items():
                 summary.worker_seconds[stage] = summary.worker_seconds.get(stage, 0.0) + s
         row = dict((labels or {}).get(Path(path).name, {}))
@@ -261,82 +262,8 @@ def _clip_id(stem: str, used: set[str]) -> str:
 
 
 # --------------------------------------------------------------------------- fit and save
-
-def vocabulary_blocks(config: BuildConfig) -> tuple[list[Block], list[int], list[np.ndarray]]:
-    """The vocabularies a build fits: blocks, word counts and column weights.
-
-    Always the full vocabulary over all 41 columns (``n_words``, root columns weighted
-    ``root_weight``, block weight 1); then, unless their word count is 0, one over the 38
-    limb columns (pose and velocity, ``limb_words``, weight ``limb_vocab_weight``) and one
-    over the 3 root-motion columns (``root_words``, weight ``root_vocab_weight``).
-    """
-    n_limb = 2 * N_POSE_FEATURES
-    blocks = [Block("all", tuple(range(N_FEATURES)), 1.0)]
-    n_words, weights = [config.n_words], [column_weights(config.root_weight)]
-    if config.limb_words:
-        blocks.append(Block("limbs", tuple(range(n_limb)), config.limb_vocab_weight))
-        n_words.append(config.limb_words)
-        weights.append(np.ones(n_limb))
-    if config.root_words:
-        blocks.append(Block("root", tuple(range(n_limb, N_FEATURES)), config.root_vocab_weight))
-        n_words.append(config.root_words)
-        weights.append(np.ones(N_FEATURES - n_limb))
-    return blocks, n_words, weights
-
-
-def fit_library(clips: list[ClipData], config: BuildConfig) -> tuple[VocabularySet, MotionIndex, list[np.ndarray]]:
-    """Fit the vocabularies on all clips' frames and the index on their words.
-
-    The vocabularies are :func:`vocabulary_blocks`'s; how a frame counts (one hard word, or
-    every block's ``soft_words`` nearest words, weighted) is
-    ``VocabularySet.uses_weighted_words``'s rule.
-
-    Returns
-    -------
-    vocabulary, index, clip_words
-        ``clip_words[i]`` is int32 (n_frames_i,), clip i's nearest words of the full
-        vocabulary as the index counted them (with weighted words: their first column).
-    """
-    if not clips:
-        raise MotionwordsError("no usable clips to build an index from")
-    blocks, n_words, weights = vocabulary_blocks(config)
-    if sum(c.features.shape[0] for c in clips) > config.minibatch_above_frames:
-        # Archive scale: MiniBatchKMeans fed clip by clip, no stacked copy of every frame.
-        from motionwords.daemon.engine.vocabulary_fit import fit_vocabulary_streaming
-
-        vocabulary = fit_vocabulary_streaming(lambda: (c.features for c in clips), blocks, n_words,
-                                              column_weights=weights, scaling=config.scaling, seed=config.seed)
-    else:
-        all_features = np.concatenate([c.features for c in clips])
-        vocabulary = fit_vocabulary_set(all_features, blocks, n_words, column_weights=weights,
-                                        scaling=config.scaling, seed=config.seed,
-                                        max_fit_frames=config.max_fit_frames, n_init=config.kmeans_n_init)
-        del all_features
-    documents = make_documents([c.features.shape[0] for c in clips], config.rate_hz,
-                               config.segment_window_s, config.segment_hop_s)
-    index = MotionIndex(stop_share=config.stop_share, tf=config.doc_tf)
-    if vocabulary.uses_weighted_words(config.soft_words):
-        soft = [vocabulary.transform_soft(c.features, config.soft_words, config.soft_width) for c in clips]
-        index.fit([w for w, _ in soft], vocabulary.n_words, documents, config.rate_hz,
-                  clip_weights=[q for _, q in soft])
-        # Column 0 is the full vocabulary's nearest word: no second pass over the frames.
-        clip_words = [np.ascontiguousarray(w[:, 0]) for w, _ in soft]
-    else:
-        clip_words = [vocabulary.vocabularies[0].transform(c.features) for c in clips]
-        index.fit(clip_words, config.n_words, documents, config.rate_hz)
-    return vocabulary, index, clip_words
-
-
-def word_counts(vocabulary: VocabularySet, features: np.ndarray, config: BuildConfig) -> np.ndarray:
-    """A clip's word histogram, float64 (n_words,), assigned as the build did (hard or soft).
-
-    Score it with ``index.score_counts`` (then ``index.hits_from_scores``), as every query does.
-    """
-    if vocabulary.uses_weighted_words(config.soft_words):
-        words, weights = vocabulary.transform_soft(features, config.soft_words, config.soft_width)
-        return np.bincount(words.ravel(), weights=weights.ravel(), minlength=vocabulary.n_words)
-    return np.bincount(vocabulary.transform(features).ravel(), minlength=vocabulary.n_words).astype(np.float64)
-
+# vocabulary_blocks, fit_library and word_counts live in build_fit.py (imported above, and
+# exported from here as before).
 
 def build_index(
     paths: Iterable[str | os.PathLike[str]],

@@ -146,7 +146,7 @@ def _cmd_query(args: argparse.Namespace) -> int:
         counts = word_counts(engine.vocabulary, clip.features, build)
         order = engine.order  # the index's order re-ranker (order.npz), if the build wrote one
         n_hits = args.top if order is None else max(args.top, order.n_candidates)
-        hits = engine.index.hits_from_scores(engine.index.score_counts(counts), n_hits, exclude)
+        hits = engine.index.hits_from_counts(counts, n_hits, exclude)
         if order is not None:
             perm = order.order(clip.features, [h.clip for h in hits], [h.score for h in hits])
             hits = [hits[i] for i in perm.tolist()][: args.top]

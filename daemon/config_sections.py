@@ -32,6 +32,7 @@ class BuildConfig:
     n_words: int = 200
     scaling: str = "zscore"
     root_weight: float = 4.0
+    root_smooth_s: float = 0.5
     limb_words: int = 200
     limb_vocab_weight: float = 0.5
     root_words: int = 32
@@ -58,6 +59,7 @@ class BuildConfig:
         check_range("build.n_words", self.n_words, lo=2, hi=65_536)
         _check_choice("build.scaling", self.scaling, SCALINGS)
         check_range("build.root_weight", self.root_weight, lo=0.01, hi=100.0)
+        check_range("build.root_smooth_s", self.root_smooth_s, lo=0.0, hi=5.0)
         for key, words in (("build.limb_words", self.limb_words), ("build.root_words", self.root_words)):
             if words != 0:  # 0 leaves that vocabulary out
                 check_range(key, words, lo=2, hi=65_536)
@@ -101,7 +103,7 @@ class OscConfig:
     enabled: bool = True
     listen: str = "127.0.0.1:5773"
     destinations: list[str] = field(default_factory=lambda: ["127.0.0.1:5775"])
-    receive_buffer_bytes: int = 1_048_576
+    receive_buffer_bytes: int = 4_194_304
     allow_senders: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:

@@ -25,6 +25,7 @@ from motionwords.daemon.engine.features import FEATURE_NAMES
 from motionwords.daemon.engine.index import MotionIndex
 from motionwords.daemon.engine.order import OrderReranker
 from motionwords.daemon.engine.order_store import load_order
+from motionwords.daemon.engine.root_smoothing import smooth_frames
 from motionwords.daemon.engine.scoring_tables import ScoringTables
 from motionwords.daemon.engine.store import MANIFEST_FILE, load_index
 from motionwords.daemon.engine.vocabularies import VocabularySet
@@ -75,6 +76,9 @@ class Engine:
     #: The order re-ranker of the live window (``engine/order.py``), from the index's
     #: ``order.npz`` when the build wrote one (``rerank.method = "order"``), else None.
     order: OrderReranker | None = None
+    #: Frames the live path averages the root-motion columns over, as the build did
+    #: (``build.root_smooth_s``, ``engine/root_smoothing.py``; 1 = per frame).
+    root_smooth_frames: int = 1
 
     @classmethod
     def load(cls, path: str | Path) -> Engine:
@@ -126,6 +130,7 @@ class Engine:
             soft_words=int(recorded.get("soft_words", 1)),
             soft_width=float(recorded.get("soft_width", 1.5)),
             order=load_order(path, len(clips), float(loaded.index.rate_hz_)),
+            root_smooth_frames=smooth_frames(build.root_smooth_s, float(loaded.index.rate_hz_)),
         )
 
     @property
@@ -147,7 +152,8 @@ class Engine:
         if self.version == other.version and self.version != "unknown":
             return True
         keys = ("soft_words", "soft_width")
-        if self.rate_hz != other.rate_hz or any(self.build_config.get(k) != other.build_config.get(k) for k in keys):
+        if (self.rate_hz != other.rate_hz or self.root_smooth_frames != other.root_smooth_frames
+                or any(self.build_config.get(k) != other.build_config.get(k) for k in keys)):
             return False
         a, b = _vocabulary_arrays(self.vocabulary), _vocabulary_arrays(other.vocabulary)
         return a is not None and b is not None and len(a) == len(b) and all(

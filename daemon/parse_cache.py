@@ -19,6 +19,11 @@ This module only stores and fetches entries:
   shapes written here. A bad entry is deleted, logged, and reported as a miss, so the
   caller parses the file again: the cache never serves a torn entry.
 
+An entry may also hold the clip's feature rows (:data:`FEATURE_KEYS`: ``features``, the
+view's ``poses`` and ``feature_settings``, the JSON of every setting and code version they
+were computed with, see ``parse_files.feature_settings``), so that a rebuild reads them
+instead of computing them again. They are all there or none: a partial set is a damaged entry.
+
 No pickle (``allow_pickle=False``); nothing here opens a socket.
 """
 
@@ -38,15 +43,19 @@ import numpy as np
 from motionwords.protocol.rigs import CANONICAL_JOINTS
 from motionwords.protocol.safe_files import read_regular
 
-__all__ = ["MAX_ENTRY_BYTES", "read_entry", "write_entry"]
+__all__ = ["MAX_ENTRY_BYTES", "ENTRY_KEYS", "FEATURE_KEYS", "read_entry", "write_entry"]
 
 log = logging.getLogger(__name__)
 
 #: Largest cache entry read, bytes (float32 positions of 6 hours at 1 kHz stay below this).
 MAX_ENTRY_BYTES = 4 << 30
 #: Entry keys -> numpy dtype kind and number of dimensions.
-_KEYS = {"positions": ("f", 3), "frame_time_s": ("f", 0), "rig": ("U", 0), "up": ("U", 0),
-         "n_source_frames": ("i", 0)}
+ENTRY_KEYS = {"positions": ("f", 3), "frame_time_s": ("f", 0), "rig": ("U", 0), "up": ("U", 0),
+              "n_source_frames": ("i", 0)}
+#: Optional entry keys, all or none: the clip's features (float32 (n_frames, n_features)), its
+#: drawing poses (float16 (n_poses, 15, 3), 0 poses when the build stores none) and the JSON
+#: text of the settings they were computed with.
+FEATURE_KEYS = {"features": ("f", 2), "poses": ("f", 3), "feature_settings": ("U", 0)}
 
 
 def write_entry(path: str | os.PathLike[str], arrays: dict[str, Any]) -> bool:
@@ -58,7 +67,7 @@ def write_entry(path: str | os.PathLike[str], arrays: dict[str, Any]) -> bool:
         The entry's file; its folder is created if needed.
     arrays : dict
         ``positions`` float32 (n_frames, 15, 3), ``frame_time_s`` float64, ``rig`` and
-        ``up`` str, ``n_source_frames`` int64.
+        ``up`` str, ``n_source_frames`` int64; optionally every one of :data:`FEATURE_KEYS`.
     """
     target = Path(path)
     tmp: str | None = None
@@ -78,16 +87,20 @@ def write_entry(path: str | os.PathLike[str], arrays: dict[str, Any]) -> bool:
 
 
 def read_entry(path: str | os.PathLike[str]) -> dict[str, np.ndarray] | None:
-    """The arrays of the entry at ``path``, or None when it is absent or not intact (then deleted)."""
+    """The arrays of the entry at ``path``, or None when it is absent or not intact (then deleted).
+
+    The feature keys (:data:`FEATURE_KEYS`) are in the result only when the entry holds them.
+    """
     target = Path(path)
     if not target.exists():
         return None
     try:
         data = read_regular(target, MAX_ENTRY_BYTES)
         with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            if set(npz.files) != set(_KEYS):
-                raise ValueError(f"holds {sorted(npz.files)}; expected {sorted(_KEYS)}")
-            arrays = {k: npz[k] for k in _KEYS}
+            if set(npz.files) not in (set(ENTRY_KEYS), set(ENTRY_KEYS) | set(FEATURE_KEYS)):
+                raise ValueError(f"holds {sorted(npz.files)}; expected {sorted(ENTRY_KEYS)}, "
+                                 f"with or without all of {sorted(FEATURE_KEYS)}")
+            arrays = {k: npz[k] for k in npz.files}
         _check(arrays)
         return arrays
     except (OSError, EOFError, ValueError, KeyError, NotImplementedError, RuntimeError, zipfile.BadZipFile) as exc:
@@ -98,7 +111,9 @@ def read_entry(path: str | os.PathLike[str]) -> dict[str, np.ndarray] | None:
 
 
 def _check(arrays: dict[str, np.ndarray]) -> None:
-    for key, (kind, ndim) in _KEYS.items():
+    for key, (kind, ndim) in (ENTRY_KEYS | FEATURE_KEYS).items():
+        if key not in arrays:
+            continue
         a = arrays[key]
         if a.dtype.kind != kind or a.ndim != ndim:
             raise ValueError(f"{key} is {a.dtype} with {a.ndim} dimension(s)")
@@ -110,3 +125,13 @@ def _check(arrays: dict[str, np.ndarray]) -> None:
     frame_time_s = float(arrays["frame_time_s"])
     if not (np.isfinite(frame_time_s) and frame_time_s > 0):
         raise ValueError(f"frame_time_s must be finite and > 0; got {frame_time_s!r}")
+    if "features" in arrays:
+        _check_features(arrays["features"], arrays["poses"])
+
+
+def _check_features(features: np.ndarray, poses: np.ndarray) -> None:
+    if features.dtype != np.float32 or features.shape[0] < 1 or not np.isfinite(features).all():
+        raise ValueError(f"features must be finite float32 (n_frames >= 1, n_features); got {features.dtype} "
+                         f"{features.shape}")
+    if poses.dtype != np.float16 or poses.shape[1:] != (len(CANONICAL_JOINTS), 3) or not np.isfinite(poses).all():
+        raise ValueError(f"poses must be finite float16 (n_poses, 15, 3); got {poses.dtype} {poses.shape}")

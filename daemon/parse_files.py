@@ -5,14 +5,20 @@ process pool or a Dask worker: for each file it reads the bytes (a regular file 
 size), parses and maps them through the parse cache (:func:`parse_batch`, entries keyed by
 the file's sha256 and the settings that change them, stored by ``parse_cache.py``), then
 computes the relational features at the analysis rate (:func:`clip_features`) and the view's
-drawing poses, so that the full-rate positions never leave the worker. A file that fails is a
+drawing poses, so that the full-rate positions never leave the worker. The features and poses
+are kept in the same cache entry with :func:`feature_settings` (every setting and code version
+they depend on): a rebuild whose settings match reads them back instead of computing them, and
+any other setting recomputes them from the cached positions. A file that fails is a
 result with an ``error`` line naming it, never an exception. Turning the results into clips
 (labels, ids, checks) is ``build.load_clips``'s; nothing here opens a socket.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import hashlib
+import importlib.util
 import json
 import math
 import os
@@ -25,6 +31,7 @@ import numpy as np
 from motionwords.daemon import parse_cache
 from motionwords.daemon.config import BuildConfig
 from motionwords.daemon.engine.features import relational_features, resample
+from motionwords.daemon.engine.root_smoothing import smooth_frames, smooth_root_motion
 from motionwords.protocol import rigs
 from motionwords.protocol.bvh import MAX_BVH_BYTES, parse_bvh, parse_bvh_bytes
 from motionwords.protocol.errors import BvhError, MotionwordsError
@@ -32,12 +39,26 @@ from motionwords.protocol.kinematics import forward_kinematics
 from motionwords.protocol.safe_files import read_regular
 
 __all__ = [
-    "CACHE_VERSION", "MAX_ANALYSIS_FRAMES", "default_cache_dir", "parse_batch", "read_cached",
-    "naming_file", "clip_features", "featurise_batch",
+    "CACHE_VERSION", "FEATURE_CACHE_VERSION", "FIT_ONLY_SETTINGS", "MAX_ANALYSIS_FRAMES", "default_cache_dir",
+    "parse_batch", "read_cached", "naming_file", "clip_features", "feature_settings", "featurise_batch",
 ]
 
 #: Bump when the reader, FK or rig mapping change what a cached clip holds.
 CACHE_VERSION = 1
+#: Bump when cached features must be recomputed for a reason :func:`feature_settings` cannot see.
+FEATURE_CACHE_VERSION = 1
+#: ``[build]`` settings that only shape the vocabularies, the index or the run, never a clip's
+#: features or poses. Every other setting (including any added later) is part of
+#: :func:`feature_settings`, so a new setting can only make the cache miss, never serve stale rows.
+FIT_ONLY_SETTINGS = frozenset({
+    "n_words", "scaling", "root_weight", "limb_words", "limb_vocab_weight", "root_words", "root_vocab_weight",
+    "soft_words", "soft_width", "seed", "max_fit_frames", "kmeans_n_init", "minibatch_above_frames",
+    "stop_share", "doc_tf", "segment_window_s", "segment_hop_s", "n_jobs", "strict", "cache_dir",
+})
+#: Modules whose code computes the cached features and poses: their source is hashed into
+#: :func:`feature_settings`, so editing them recomputes the rows instead of serving old ones.
+FEATURE_MODULES = ("motionwords.daemon.engine.features", "motionwords.daemon.engine.resample",
+                   "motionwords.daemon.engine.root_smoothing", "motionwords.daemon.engine.poses", __name__)
 #: Most analysis-rate frames one clip may resample to (about 27 hours at 30 Hz): bounds the
 #: memory of a clip whatever its header and ``build.rate_hz`` say.
 MAX_ANALYSIS_FRAMES = 3_000_000
@@ -66,6 +87,14 @@ def _parse_one(path: str, config: BuildConfig, cache_dir: str | None) -> dict[st
     most ``MAX_BVH_BYTES``. A cache entry is used only if it reads back intact
     (:func:`parse_cache.read_entry`); a cache that cannot be written is skipped.
     """
+    r = _read_or_parse(path, config, cache_dir)
+    if not r["cached"] and r["cache"]:
+        parse_cache.write_entry(r["cache"], r["arrays"])
+    return r
+
+
+def _read_or_parse(path: str, config: BuildConfig, cache_dir: str | None) -> dict[str, Any]:
+    """:func:`_parse_one` without writing the entry: ``cache`` names it ("" without a cache)."""
     data = read_regular(path, MAX_BVH_BYTES)
     sha = hashlib.sha256(data).hexdigest()
     cache_file = Path(cache_dir) / f"{_cache_key(sha, config)}.npz" if cache_dir else None
@@ -93,22 +122,23 @@ def _parse_one(path: str, config: BuildConfig, cache_dir: str | None) -> dict[st
         "up": np.str_(up),
         "n_source_frames": np.int64(motion.n_frames),
     }
-    if cache_file is not None:
-        parse_cache.write_entry(cache_file, arrays)
-    return {"file": path, "sha256": sha, "arrays": arrays, "cached": False}
+    return {"file": path, "sha256": sha, "cache": str(cache_file or ""), "arrays": arrays, "cached": False}
 
 
 def parse_batch(paths: list[str], config: BuildConfig, cache_dir: str | None) -> list[dict[str, Any]]:
     """Parse each path through the cache; a file that fails gives ``{"file", "error"}``."""
-    out = []
-    for path in paths:
-        try:
-            out.append(_parse_one(path, config, cache_dir))
-        except OSError as exc:
-            out.append({"file": path, "error": naming_file(path, f"cannot read the file: {exc.strerror or exc}")})
-        except (MotionwordsError, ValueError) as exc:
-            out.append({"file": path, "error": naming_file(path, str(exc))})
-    return out
+    return [_guarded(_parse_one, path, config, cache_dir) for path in paths]
+
+
+def _guarded(parse: Any, path: str, config: BuildConfig, cache_dir: str | None) -> dict[str, Any]:
+    """``parse(path, config, cache_dir)``, or ``{"file", "error"}`` naming the file when it fails."""
+    try:
+        result: dict[str, Any] = parse(path, config, cache_dir)
+        return result
+    except OSError as exc:
+        return {"file": path, "error": naming_file(path, f"cannot read the file: {exc.strerror or exc}")}
+    except (MotionwordsError, ValueError) as exc:
+        return {"file": path, "error": naming_file(path, str(exc))}
 
 
 def naming_file(path: str, message: str) -> str:
@@ -165,41 +195,88 @@ def featurise_batch(paths: list[str], config: BuildConfig, cache_dir: str | None
     """Parse (through the parse cache), map and featurise files: the build's per-file task.
 
     Runs wherever the runner puts it. ``cache_dir`` is the client's; with the default
-    ``build.cache_dir = ""`` each worker uses its own default cache folder instead.
+    ``build.cache_dir = ""`` each worker uses its own default cache folder instead. An entry
+    whose ``feature_settings`` equal :func:`feature_settings` gives its features and poses
+    as they are; otherwise they are computed and stored in the entry (one write per file).
 
     Returns
     -------
     list of dict
-        Per file: ``file``, ``sha256``, ``cached``, ``arrays`` (``frame_time_s``, ``rig``,
+        Per file: ``file``, ``sha256``, ``cached`` (positions from the cache),
+        ``features_cached`` (features and poses too), ``arrays`` (``frame_time_s``, ``rig``,
         ``up``, ``n_source_frames``), ``features`` float32 (n_frames, 41) at
         ``config.rate_hz``, ``poses`` (or None) and ``seconds`` (``parse``: read, hash and
-        parse or cache read; ``features``: features and poses; this worker's wall time);
-        or ``file`` and ``error`` (a message) for a file that failed.
+        parse or cache read; ``features``: features and poses, and the entry's write; this
+        worker's wall time); or ``file`` and ``error`` (a message) for a file that failed.
     """
-    from motionwords.daemon.engine.poses import clip_poses
-
     if cache_dir is not None and not config.cache_dir:
         cache_dir = str(default_cache_dir() / "clips")
+    settings = feature_settings(config)
     out = []
     for path in paths:
         t_start = time.perf_counter()
-        (r,) = parse_batch([path], config, cache_dir)
+        r = _guarded(_read_or_parse, path, config, cache_dir)
         t_parsed = time.perf_counter()
         if "error" in r:
             out.append(r)
             continue
+        arrays = r["arrays"]
+        reuse = str(arrays.get("feature_settings", "")) == settings
         try:
-            arrays = read_cached(r)
-            features = clip_features(arrays["positions"], float(arrays["frame_time_s"]), config.rate_hz)
-            # The view's drawing poses (engine/poses.py, build.pose_rate_hz; 0 = none), made
-            # here so the full-rate positions never leave the worker.
-            poses = (clip_poses(arrays["positions"], float(arrays["frame_time_s"]), config.pose_rate_hz)
-                     if config.pose_rate_hz else None)
+            features, poses = _cached_rows(arrays, config) if reuse else _feature_rows(arrays, config)
         except (MotionwordsError, ValueError) as exc:
             out.append({"file": r["file"], "error": str(exc)})
             continue
-        meta = {k: v for k, v in arrays.items() if k != "positions"}
-        out.append({"file": r["file"], "sha256": r["sha256"], "cached": r.get("cached", False),
+        if r["cache"] and not reuse:
+            parse_cache.write_entry(r["cache"], {
+                **{k: arrays[k] for k in parse_cache.ENTRY_KEYS}, "features": features,
+                "poses": np.zeros((0, 15, 3), np.float16) if poses is None else poses,
+                "feature_settings": np.str_(settings)})
+        meta = {k: arrays[k] for k in parse_cache.ENTRY_KEYS if k != "positions"}
+        out.append({"file": r["file"], "sha256": r["sha256"], "cached": r["cached"], "features_cached": reuse,
                     "arrays": meta, "features": features, "poses": poses,
                     "seconds": {"parse": t_parsed - t_start, "features": time.perf_counter() - t_parsed}})
     return out
+
+
+def _feature_rows(arrays: dict[str, Any], config: BuildConfig) -> tuple[np.ndarray, np.ndarray | None]:
+    """A parsed clip's features and drawing poses (None when ``build.pose_rate_hz`` is 0)."""
+    from motionwords.daemon.engine.poses import clip_poses
+
+    features = clip_features(arrays["positions"], float(arrays["frame_time_s"]), config.rate_hz)
+    # build.root_smooth_s (engine/root_smoothing.py; 0 returns the features themselves).
+    features = smooth_root_motion(features, smooth_frames(config.root_smooth_s, config.rate_hz))
+    # The view's drawing poses (engine/poses.py, build.pose_rate_hz; 0 = none), made
+    # here so the full-rate positions never leave the worker.
+    poses = (clip_poses(arrays["positions"], float(arrays["frame_time_s"]), config.pose_rate_hz)
+             if config.pose_rate_hz else None)
+    return features, poses
+
+
+def _cached_rows(arrays: dict[str, Any], config: BuildConfig) -> tuple[np.ndarray, np.ndarray | None]:
+    """The features and poses a cache entry holds (made with this ``config``'s feature settings)."""
+    return arrays["features"], (arrays["poses"] if config.pose_rate_hz else None)
+
+
+def feature_settings(config: BuildConfig) -> str:
+    """Everything a clip's cached features and poses depend on besides the file, as JSON text.
+
+    Every ``[build]`` setting but :data:`FIT_ONLY_SETTINGS`, :data:`FEATURE_CACHE_VERSION`,
+    the numpy version and a hash of the source of :data:`FEATURE_MODULES`: an entry is reused
+    only when all of it is equal, so a changed setting or feature code recomputes the rows.
+    """
+    settings: dict[str, Any] = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)
+                                if f.name not in FIT_ONLY_SETTINGS}
+    settings.update(v=FEATURE_CACHE_VERSION, numpy=np.__version__, code=_feature_code_hash())
+    return json.dumps(settings, sort_keys=True)
+
+
+@functools.cache
+def _feature_code_hash() -> str:
+    h = hashlib.sha256()
+    for name in FEATURE_MODULES:
+        spec = importlib.util.find_spec(name)
+        h.update(name.encode())
+        if spec is not None and spec.origin and os.path.isfile(spec.origin):
+            h.update(Path(spec.origin).read_bytes())
+    return h.hexdigest()[:16]

@@ -62,6 +62,8 @@ FRAMES_PER_GROUP = 16
 #: group early. Far above a normal turn, so that a short stall of the machine does not
 #: lengthen the latency of the rankings that follow it.
 BEHIND_FRAMES = 256
+#: The flags of a result's topic part (an enum once, not an enum operation per message).
+_SEND_MORE = zmq.SNDMORE | zmq.NOBLOCK
 
 
 class Service:
@@ -200,7 +202,7 @@ class Service:
             try:
                 frame = wire.decode_frame(parts, self.limits)  # wrong_message_type for anything but a frame
                 ranks = n_taken < BEHIND_FRAMES and self.table.ranks_due(frame)
-            except Exception as exc:  # noqa: BLE001 - counted and dropped, as _guard does
+            except Exception as exc:  # noqa: BLE001 - counted and dropped: one bad message never stops the loop
                 self._count_error(exc)
                 continue
             group.append((frame, received))
@@ -223,60 +225,52 @@ class Service:
 
     def _drain_osc(self) -> None:
         assert self._osc_in is not None and self._assembler is not None
-        self._drain_udp(self._osc_in, "OSC", self._handle_osc)
+        self._drain_udp(self._osc_in, "OSC", self._read_osc)
 
-    def _drain_udp(self, sock: socket.socket, kind: str, handle: Callable[[bytes, tuple, float], None]) -> None:
-        """Up to ``service.max_batch`` datagrams of an OSC or VMC socket, each in its own ``try``."""
-        for _ in range(self.config.service.max_batch):
+    def _drain_udp(self, sock: socket.socket, kind: str, read: Callable[[bytes, tuple, float], list[Frame]]) -> None:
+        """Up to ``service.max_batch`` datagrams of an OSC or VMC socket, each read in its own ``try``; their
+        frames go to the table in groups as in _drain_frames. frames_in: each frame, or 1 per refused datagram."""
+        group: list[tuple[Frame, float]] = []
+        for n_taken in range(self.config.service.max_batch):
             try:
                 data, sender = sock.recvfrom(65_536)
             except (BlockingIOError, InterruptedError):
-                return
+                break
             except OSError as exc:
                 log.warning("%s receive failed: %s", kind, exc)
-                return
+                break
             received = time.monotonic()
             if not self._osc_senders.allows(sender):
                 self.frames_in += 1  # a refused datagram counts as one message, as on ZeroMQ
                 self._drop("osc_sender_refused", f"{kind} datagram from {sender[0]}, which osc.allow_senders lacks")
                 continue
-            self._guard(handle, data, sender, received)
+            try:
+                frames = read(data, sender, received)
+                ranks = n_taken < BEHIND_FRAMES and any(self.table.ranks_due(f) for f in frames)
+            except Exception as exc:  # noqa: BLE001 - counted and dropped (SPEC 6: as one message)
+                self.frames_in += 1
+                self._count_error(exc)
+                continue
+            self.frames_in += len(frames)
+            group += ((frame, received) for frame in frames)
+            if ranks or len(group) >= FRAMES_PER_GROUP:
+                self._handle_frames(group)
+                group = []
+        if group:
+            self._handle_frames(group)
 
-    def _handle_osc(self, data: bytes, sender: tuple, received: float) -> None:
-        assert self._assembler is not None
-        # Plain-form frames are assembled per sender address (a /mw/joint names no stream).
-        # frames_in: every frame a datagram delivers, or 1 for a datagram refused (SPEC 6).
-        try:
-            frames = self._assembler.feed(data, source=sender)
-        except Exception:
-            self.frames_in += 1
-            raise
-        for frame in frames:
-            self.frames_in += 1
-            self._guard(lambda f: self.publish(self.table.handle(f, received), (f.stream,)), frame)
+    def _read_osc(self, data: bytes, sender: tuple, received: float) -> list[Frame]:
+        assert self._assembler is not None  # plain-form frames are assembled per sender (/mw/joint names none)
+        return self._assembler.feed(data, source=sender)
 
     def _drain_vmc(self) -> None:
         # VMC datagrams become frames in protocol/vmc.py, then go the OSC frames' way.
         assert self._vmc_in is not None and self._vmc is not None
-        self._drain_udp(self._vmc_in, "VMC", self._handle_vmc)
+        self._drain_udp(self._vmc_in, "VMC", self._read_vmc)
 
-    def _handle_vmc(self, data: bytes, sender: tuple, received: float) -> None:
+    def _read_vmc(self, data: bytes, sender: tuple, received: float) -> list[Frame]:
         assert self._vmc is not None
-        try:  # frames_in as for OSC: every frame a datagram delivers, or 1 for a refused datagram
-            frames = self._vmc.feed(data, source=sender, received_s=received)
-        except Exception:
-            self.frames_in += 1
-            raise
-        for frame in frames:
-            self.frames_in += 1
-            self._guard(lambda f: self.publish(self.table.handle(f, received), (f.stream,)), frame)
-
-    def _guard(self, fn: Any, *args: Any) -> None:
-        """Run one message's handling; count and drop whatever it raises."""
-        try:
-            fn(*args)
-        except Exception as exc:  # noqa: BLE001 - one bad message must never stop the loop
-            self._count_error(exc)
+        return self._vmc.feed(data, source=sender, received_s=received)
 
     def _count_error(self, exc: Exception) -> None:
         """Count a dropped message: by reason for a ProtocolError, as ``internal`` otherwise."""
@@ -336,7 +330,11 @@ class Service:
 
     def _send(self, parts: list[bytes]) -> None:
         try:
-            self.results.send_multipart(parts, zmq.NOBLOCK)
+            if len(parts) == 2:  # [topic, payload]: send_multipart's two sends, without its checks
+                self.results.send(parts[0], _SEND_MORE)
+                self.results.send(parts[1], zmq.NOBLOCK)
+            else:
+                self.results.send_multipart(parts, zmq.NOBLOCK)
         except zmq.Again:
             self.drops["results_backpressure"] += 1
 

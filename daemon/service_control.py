@@ -146,7 +146,7 @@ def params_from(p: LiveParams, args: dict[str, Any]) -> LiveParams:
     match_keys = {f.name for f in dataclasses.fields(p.match)}
     match_args = {k: float(v) for k, v in args.items() if k in match_keys}
     return LiveParams(window=replace(p.window, **window_args), match=replace(p.match, **match_args),
-                      live_order=p.live_order)
+                      live_order=p.live_order, live_events=p.live_events)
 
 
 def display_path(path: str) -> str:

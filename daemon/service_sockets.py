@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import socket
+import sys
 from collections import Counter
 from typing import Any
 
@@ -64,7 +65,10 @@ class ServiceSockets:
         self.osc_destinations: list[tuple[str, int]] = []
         self.curve: security.CurveServer | None = None
         self.endpoints: dict[str, str] = {}
+        #: Receive buffer bytes the kernel granted each UDP input (osc, vmc), once bound.
+        self.receive_buffer_bytes: dict[str, int] = {}
         self._sockets: list[zmq.Socket] = []
+        self._udp_sockets: list[socket.socket] = []
 
     def bind(self) -> None:
         """Bind every socket the configuration asks for (BindError names the key that failed)."""
@@ -94,29 +98,41 @@ class ServiceSockets:
         self.control = self._socket(zmq.ROUTER, cfg.zmq.control, "control", "zmq.control",
                                     ((zmq.MAXMSGSIZE, cap),))
         if cfg.osc.enabled:
-            host, port = parse_host_port(cfg.osc.listen)
-            sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
-            self.osc_in = sock  # closed by close() even if bind fails
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, cfg.osc.receive_buffer_bytes)
-            try:
-                sock.bind((host, port))
-            except OSError as exc:
-                raise BindError("osc.listen", cfg.osc.listen, exc) from exc
-            sock.setblocking(False)
-            self.endpoints["osc"] = "{}:{}".format(*sock.getsockname()[:2])
+            self.osc_in = self._udp("osc.listen", cfg.osc.listen, "osc")
         if self._vmc:
-            host, port = parse_host_port(cfg.vmc.listen)
-            vmc_sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
-            vmc_sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, cfg.osc.receive_buffer_bytes)
-            self.vmc_in = vmc_sock  # closed by close() even if bind fails
-            try:
-                vmc_sock.bind((host, port))
-            except OSError as exc:
-                raise BindError("vmc.listen", cfg.vmc.listen, exc) from exc
-            vmc_sock.setblocking(False)
-            self.endpoints["vmc"] = "{}:{}".format(*vmc_sock.getsockname()[:2])
+            self.vmc_in = self._udp("vmc.listen", cfg.vmc.listen, "vmc")
         self.osc_out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.osc_destinations = [parse_host_port(d) for d in cfg.osc.destinations]
+
+    def _udp(self, key: str, endpoint: str, name: str) -> socket.socket:
+        """A non-blocking UDP input bound to ``endpoint`` (BindError names ``key``), its receive buffer logged.
+
+        Linux grants twice what is asked (its own bookkeeping: a 1 kB datagram takes about
+        2.3 kB of the buffer), capped at twice ``net.core.rmem_max``, which on a stock machine
+        (212,992) is far below ``osc.receive_buffer_bytes``. Datagrams beyond the buffer are
+        lost, uncounted, whenever the loop falls behind, so the grant is logged once, as a
+        warning when the cap cut it.
+        """
+        host, port = parse_host_port(endpoint)
+        sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
+        self._udp_sockets.append(sock)  # closed by close() even if bind fails
+        asked = self.config.osc.receive_buffer_bytes
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, asked)
+        granted = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        self.receive_buffer_bytes[name] = granted
+        try:
+            sock.bind((host, port))
+        except OSError as exc:
+            raise BindError(key, endpoint, exc) from exc
+        sock.setblocking(False)
+        self.endpoints[name] = "{}:{}".format(*sock.getsockname()[:2])
+        if granted < (2 * asked if sys.platform.startswith("linux") else asked):
+            log.warning("%s %s: the kernel granted a receive buffer of %d bytes for the %d asked "
+                        "(osc.receive_buffer_bytes); net.core.rmem_max caps it", key, self.endpoints[name],
+                        granted, asked)
+        else:
+            log.info("%s %s: receive buffer %d bytes (asked %d)", key, self.endpoints[name], granted, asked)
+        return sock
 
     def _socket(self, kind: int, endpoint: str, name: str, key: str,
                 options: tuple[tuple[int, Any], ...] = ()) -> zmq.Socket:
@@ -142,9 +158,10 @@ class ServiceSockets:
         for sock in self._sockets:
             sock.close(linger=0)
         self._sockets.clear()
-        for s in (self.osc_in, self.osc_out, self.vmc_in):
+        for s in (*self._udp_sockets, self.osc_out):
             if s is not None:
                 s.close()
+        self._udp_sockets.clear()
         self.osc_in = self.osc_out = self.vmc_in = None
         if self.curve is not None:  # its ZAP socket lives in the context: stop it before term()
             self.curve.stop()

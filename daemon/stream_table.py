@@ -216,8 +216,16 @@ class StreamTable:
                 slot = self._admit(frame, joints, received_s)
             elif joints != slot.pipeline.joints:
                 self.counts["rig_changes"] += 1
-                work.append(_Flush(n, slot.pipeline, frame.t))
-                slot = self._open(frame, joints, received_s, established=slot.established)
+                old = slot
+                try:
+                    slot = self._open(frame, joints, received_s, established=old.established)
+                except ProtocolError:
+                    # The new rig is refused and the stream goes on with the old one: its match
+                    # ends at its last accepted frame, so its clock stays the stream's (a later
+                    # frame between the two times is accepted and must not go back in time).
+                    work.append(_Flush(n, old.pipeline, frame.t if old.last_t is None else old.last_t))
+                    raise
+                work.append(_Flush(n, old.pipeline, frame.t))
             slot.pipeline.check_pose(frame)
             self._check(n, slot, frame, received_s, work)
         except ProtocolError:

@@ -25,6 +25,7 @@ from motionwords.daemon.engine.assign import WordAssigner
 from motionwords.daemon.engine.features import N_JOINTS
 from motionwords.daemon.engine.matching import Matcher, MatchEvent, MatchParams, candidates_from_top
 from motionwords.daemon.engine.order_live import LiveOrder, rerank_top
+from motionwords.daemon.engine.root_smoothing import RootSmoother
 from motionwords.daemon.engine.stream_features import GridStep, StreamFeaturizer, finish_many
 from motionwords.daemon.engine.window import WindowScorer
 from motionwords.daemon.loaded_index import Engine
@@ -52,10 +53,13 @@ class LiveParams:
     match: MatchParams = field(default_factory=MatchParams)
     #: ``rerank.live``: re-order each hop's candidates when the index has an order.npz.
     live_order: bool = False
+    #: ``rerank.live_events``: what the matcher's events follow when ``live_order`` ("cosine" or "reranked").
+    live_events: str = "cosine"
 
     @classmethod
     def from_config(cls, config: Config) -> LiveParams:
-        return cls(window=config.window, match=config.match, live_order=config.rerank.live)
+        return cls(window=config.window, match=config.match, live_order=config.rerank.live,
+                   live_events=config.rerank.live_events)
 
     @property
     def window_s(self) -> float:
@@ -109,7 +113,7 @@ class Step:
 
     def rows(self) -> NDArray[np.float32]:
         """This step's feature rows alone, float32 (n, 41) (what :func:`feature_rows` gives it)."""
-        return self.grid.featurizer.finish(self.grid)
+        return self.pipeline.smoothed(self, self.grid.featurizer.finish(self.grid))
 
 
 def feature_rows(steps: list[Step]) -> list[NDArray[np.float32]]:
@@ -118,7 +122,7 @@ def feature_rows(steps: list[Step]) -> list[NDArray[np.float32]]:
     Steps of several streams in any interleaving, each stream's in the order made; each
     step gets the very bits :meth:`Step.rows` gives it.
     """
-    return finish_many([step.grid for step in steps])
+    return [step.pipeline.smoothed(step, rows) for step, rows in zip(steps, finish_many([s.grid for s in steps]))]
 
 
 #: One step's words: int32 (n, m) and float32 (n, m) weights, or None for hard words.
@@ -197,13 +201,16 @@ class StreamPipeline:
         self.up = up
         window, hop, min_fill, self._event_fill = params.frames(engine.rate_hz)
         self.featurizer = StreamFeaturizer(engine.rate_hz)
+        # build.root_smooth_s: the root-motion columns averaged as the build did (root_smoothing.py).
+        self.smoother = RootSmoother(engine.root_smooth_frames) if engine.root_smooth_frames > 1 else None
         # Live words are assigned the way the index counted its documents (one assigner per engine).
         self.scorer = WindowScorer(engine.tables, window, hop, min_fill_frames=min_fill,
                                    n_words_per_frame=engine.assigner.n_words_per_frame)
         self.matcher = Matcher(params.match, event_ids=event_ids)
         # Order-aware re-ranking of each hop's candidates when the index has an order.npz (order.py).
         self._window_frames = window
-        self.order = LiveOrder(engine.order, window) if engine.order is not None and params.live_order else None
+        self.order = (LiveOrder(engine.order, window, events=params.live_events)
+                      if engine.order is not None and params.live_order else None)
         # The rig map and the turn to Y-up as one gather (rigs.canonical_take), known once
         # the up axis is: given by the sender, or detected from the first frame.
         self._take: NDArray[np.intp] | None = None
@@ -243,7 +250,7 @@ class StreamPipeline:
         events = [] if keep_match else self.flush(t_s)
         self.engine = engine
         self.scorer.use_tables(engine.tables)
-        self.order = (LiveOrder(engine.order, self._window_frames)
+        self.order = (LiveOrder(engine.order, self._window_frames, events=self.params.live_events)
                       if engine.order is not None and self.params.live_order else None)
         return events
 
@@ -251,6 +258,10 @@ class StreamPipeline:
         """Forget the motion so far (window, features, match); keep the rig."""
         self.reset_grid()
         self.reset_scoring()
+
+    def smoothed(self, step: Step, rows: NDArray[np.float32]) -> NDArray[np.float32]:
+        """``rows`` of ``step`` (this stream's next) with the root motion averaged, when the index does."""
+        return rows if self.smoother is None else self.smoother.apply(rows, step.grid.first)
 
     def reset_grid(self) -> None:
         """The resampling half of :meth:`reset`: the next frame starts a new analysis grid."""
@@ -312,7 +323,7 @@ class StreamPipeline:
 
     def _rank(self, step: Step) -> Outputs:
         engine, top_k = self.engine, self.params.top_k
-        top = self.scorer.top(min(max(top_k, N_MATCH_CANDIDATES), engine.n_clips))
+        top = cosine = self.scorer.top(min(max(top_k, N_MATCH_CANDIDATES), engine.n_clips))
         if self.order is not None:
             top = rerank_top(self.order, top, engine.tables.doc_start_s, engine.tables.doc_end_s, engine.rate_hz)
         scores = [min(max(score, 0.0), 1.0) for score in top.scores.tolist()]
@@ -327,18 +338,20 @@ class StreamPipeline:
                 # SPEC 4.2: start_s <= end_s <= clip_duration_s; the float32 span tables,
                 # widened, can overshoot the float64 duration by their rounding.
                 start_s, end_s = min(start_s, duration_s), min(end_s, duration_s)
-            entries.append(RankEntry(clip=clip, name=engine.clip_names[clip], label=engine.clip_labels[clip],
-                                     score=score, start_s=start_s, end_s=end_s, clip_duration_s=duration_s))
+            # RankEntry.fast / Rank.fast: the daemon's own values skip the checks they would pass.
+            entries.append(RankEntry.fast(clip, engine.clip_names[clip], engine.clip_labels[clip], score,
+                                          start_s, end_s, duration_s))
         # Until the window holds event_min_fill of its words the matcher sees no candidate:
         # rankings go out early, but a start on a second of motion is too often wrong.
         frame, n_filled = step.frame, self.scorer.window.n_filled
-        candidates = (candidates_from_top(clips, scores, engine.clip_names, engine.clip_labels)
+        # rerank.live_events: the events follow the re-ordered clips or the cosine's (scores stay in place).
+        follow = clips if self.order is None else self.order.events_top(cosine, top).clips.tolist()
+        candidates = (candidates_from_top(follow, scores, engine.clip_names, engine.clip_labels)
                       if n_filled >= self._event_fill else [])
         events = self._events(self.matcher.update(frame.t, candidates))
         latency_ms = (time.monotonic() - step.received_s) * 1000.0
         # The seconds the window actually holds (a third of window_s while it fills).
-        rank = Rank(stream=self.stream, seq=frame.seq, t=frame.t, latency_ms=latency_ms,
-                    results=tuple(entries), window_s=n_filled / engine.rate_hz)
+        rank = Rank.fast(self.stream, frame.seq, frame.t, latency_ms, tuple(entries), n_filled / engine.rate_hz)
         return Outputs([rank], events)
 
     def take_skeleton(self) -> Skeleton | None:
@@ -355,7 +368,9 @@ class StreamPipeline:
         size = _body_size(pos)
         if not size > 0.0:  # a collapsed pose: nothing to scale by
             return None
-        return Skeleton(stream=self.stream, seq=seq, t=t, positions=(pos / size).astype(np.float32), body_size=size)
+        scaled = (pos / size).astype(np.float32)
+        scaled.flags.writeable = False  # ours alone: Skeleton.fast keeps it rather than copy it
+        return Skeleton.fast(self.stream, seq, t, scaled, size)
 
     def flush(self, t_s: float) -> list[Event]:
         """End an active match (the stream stops or is evicted)."""

@@ -7,7 +7,9 @@ subscribers); :class:`Frame` lives in ``frame_message``, :class:`ControlRequest`
 here. Each
 validates itself cheaply on construction and raises the same :class:`ProtocolError`
 subclass, with the same ``reason``, that decoding such a message from the wire would, so
-that ``wire.decode`` can build messages straight from unpacked maps. The field rules
+that ``wire.decode`` can build messages straight from unpacked maps. ``RankEntry.fast``,
+``Rank.fast`` and ``Skeleton.fast`` (the daemon's own results) skip the checks for values
+already in their checked form and run them for anything else: the same message or error. The field rules
 ("printable", ids) live in ``fields``, names in ``names``; bytes, topics, limits and OSC in ``wire``,
 ``limits`` and ``osc``, not here.
 """
@@ -107,6 +109,26 @@ class RankEntry:
                 raise value_error("RankEntry", "end_s", f"<= clip_duration_s = {duration_s!r}", self.end_s)
             set_(self, "clip_duration_s", duration_s)
 
+    @classmethod
+    def fast(cls, clip: int, name: str, label: str | None, score: float, start_s: float, end_s: float,
+             clip_duration_s: float | None = None) -> RankEntry:
+        """``RankEntry(...)``, cheaper when every value is already as the checks leave it.
+
+        Exact ints and floats in range, a non-empty name (the daemon's own entries): set
+        directly. Anything else takes the checking constructor, so the entry, or the error,
+        is always the one ``RankEntry(...)`` gives.
+        """
+        if (type(clip) is int and 0 <= clip < _FAST_INT_LIMIT and type(name) is str and name
+                and (label is None or type(label) is str) and type(score) is float and 0.0 <= score <= 1.0
+                and type(start_s) is float and type(end_s) is float and 0.0 <= start_s <= end_s < _INF
+                and (clip_duration_s is None or (type(clip_duration_s) is float
+                                                 and end_s <= clip_duration_s < _INF and clip_duration_s > 0.0))):
+            entry = object.__new__(cls)
+            for key, value in zip(_ENTRY_FIELDS, (clip, name, label, score, start_s, end_s, clip_duration_s)):
+                object.__setattr__(entry, key, value)
+            return entry
+        return cls(clip, name, label, score, start_s, end_s, clip_duration_s)
+
 
 @dataclass(frozen=True, slots=True)
 class Rank:
@@ -151,6 +173,20 @@ class Rank:
                 raise value_error("Rank", "results", "sorted by decreasing score",
                                  [e.score for e in results])
         set_(self, "results", results)
+
+    @classmethod
+    def fast(cls, stream: str, seq: int, t: float, latency_ms: float, results: tuple[RankEntry, ...],
+             window_s: float) -> Rank:
+        """``Rank(...)``, cheaper when every value is already as the checks leave it (see ``RankEntry.fast``)."""
+        if (type(seq) is int and 0 <= seq < _FAST_INT_LIMIT and type(t) is float and -_INF < t < _INF
+                and type(latency_ms) is float and 0.0 <= latency_ms < _INF and type(window_s) is float
+                and 0.0 <= window_s < _INF and type(results) is tuple and _sorted_entries(results)):
+            rank = object.__new__(cls)
+            for key, value in zip(_RANK_FIELDS, (check_stream("Rank", stream), seq, t, latency_ms, results,
+                                                 window_s)):
+                object.__setattr__(rank, key, value)
+            return rank
+        return cls(stream, seq, t, latency_ms, results, window_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -301,6 +337,47 @@ class Skeleton:
             set_(self, "body_size", size)
         set_(self, "positions", check_positions(self.positions, f"Skeleton for stream {self.stream!r}",
                                                      N_CANONICAL_JOINTS))
+
+    @classmethod
+    def fast(cls, stream: str, seq: int, t: float, positions: NDArray[np.float32],
+             body_size: float | None = None) -> Skeleton:
+        """``Skeleton(...)``, cheaper when every value is already as the checks leave it.
+
+        ``positions`` a read-only, finite float32 (15, 3) ndarray (kept, not copied); exact
+        int and floats in range. Anything else takes the checking constructor, so the
+        skeleton, or the error, is always the one ``Skeleton(...)`` gives.
+        """
+        if (type(seq) is int and 0 <= seq < _FAST_INT_LIMIT and type(t) is float and -_INF < t < _INF
+                and (body_size is None or (type(body_size) is float and 0.0 < body_size < _INF))
+                and type(positions) is np.ndarray and positions.dtype == _FLOAT32
+                and positions.shape == _POSE_SHAPE and not positions.flags.writeable
+                and np.isfinite(positions).all()):
+            skeleton = object.__new__(cls)
+            for key, value in zip(_SKELETON_FIELDS, (check_stream("Skeleton", stream), seq, t, positions,
+                                                     body_size)):
+                object.__setattr__(skeleton, key, value)
+            return skeleton
+        return cls(stream, seq, t, positions, body_size)
+
+
+# What the ``fast`` constructors set directly (anything else goes through the checks).
+_FAST_INT_LIMIT = 2**63
+_INF = float("inf")
+_FLOAT32 = np.dtype(np.float32)
+_POSE_SHAPE = (N_CANONICAL_JOINTS, 3)
+_ENTRY_FIELDS = ("clip", "name", "label", "score", "start_s", "end_s", "clip_duration_s")
+_RANK_FIELDS = ("stream", "seq", "t", "latency_ms", "results", "window_s")
+_SKELETON_FIELDS = ("stream", "seq", "t", "positions", "body_size")
+
+
+def _sorted_entries(results: tuple[RankEntry, ...]) -> bool:
+    """Whether ``results`` are RankEntry objects by non-increasing score (``Rank``'s rule)."""
+    previous = _INF
+    for entry in results:
+        if type(entry) is not RankEntry or entry.score > previous:
+            return False
+        previous = entry.score
+    return True
 
 
 #: Any message ``wire.encode`` accepts and ``wire.decode`` returns.

@@ -1,16 +1,13 @@
 """OSC: every address motionwords uses, inbound frame assembly and outbound datagrams.
 
-Inbound (UDP to the daemon), a frame arrives either as one bundle holding ``/mw/frame``
-then one ``/mw/joint`` per joint (the end of the bundle commits it), or, for senders
-that cannot bundle, as single-message datagrams ``/mw/frame``, ``/mw/joint``...,
-``/mw/commit``. :class:`OscFrameAssembler` turns datagrams into
-:class:`~motionwords.protocol.messages.Frame` objects. Outbound, :func:`rank_bundle`
-and :func:`event_message` build datagrams for TouchDesigner, Max or Unity, and
-:func:`frame_bundle` / :func:`frame_messages` build a sender's. Sockets are the
-caller's business: this module only turns bytes into messages and back.
-
-Datagrams are split, parsed and built by :mod:`motionwords.protocol.osc_codec` (its walker's
-functions are importable from here too). Bundle time tags are ignored: a frame's time is its own ``t``.
+Inbound (UDP to the daemon), a frame arrives either as one bundle holding ``/mw/frame`` then one ``/mw/joint`` per
+joint (the end of the bundle commits it), or, for senders that cannot bundle, as single-message datagrams
+``/mw/frame``, ``/mw/joint``..., ``/mw/commit``. :class:`OscFrameAssembler` turns datagrams into
+:class:`~motionwords.protocol.messages.Frame` objects; bundle time tags are ignored (a frame's time is its ``t``).
+Outbound, :func:`rank_bundle` and :func:`event_message` build datagrams for TouchDesigner, Max or Unity, and
+:func:`frame_bundle` / :func:`frame_messages` build a sender's. Sockets are the caller's: this module turns bytes into
+messages and back. Datagrams are split, parsed and built by :mod:`motionwords.protocol.osc_codec` (its walker is
+importable from here too); :mod:`motionwords.protocol.osc_layout` reads a bundle laid out as its stream's last.
 """
 
 from __future__ import annotations
@@ -39,6 +36,7 @@ from motionwords.protocol.osc_codec import (
     read_string,
     split_datagram,
 )
+from motionwords.protocol.osc_layout import FrameLayouts
 
 __all__ = [
     "ADDR_FRAME", "ADDR_JOINT", "ADDR_COMMIT", "ADDR_MATCH", "ADDR_EVENT", "RANK_FIELDS", "REASONS",
@@ -129,6 +127,7 @@ class OscFrameAssembler:
     def __init__(self, limits: Limits = DEFAULT_LIMITS) -> None:
         self.limits = limits
         self._open: dict[Hashable, _Partial] = {}
+        self._layouts = FrameLayouts(ADDR_FRAME, _JOINT_HEAD, self._header)  # frame_bundle's, learnt per stream
 
     @property
     def n_open(self) -> int:
@@ -161,9 +160,14 @@ class OscFrameAssembler:
             is still open. Any error on a ``/mw/joint`` drops that source's open frame; a
             refused ``/mw/commit`` leaves it open.
         """
+        known = self._layouts.read(datagram, self.limits)  # a bundle laid out as its stream's last one
+        if known is not None:
+            return [known]
         elements = split_datagram(datagram, self.limits)
         if is_bundle(datagram):
-            return self._feed_bundle(elements)
+            frames = self._feed_bundle(elements)
+            self._layouts.learn(datagram, frames, self.limits)
+            return frames
         address, args = parse_message(elements[0], _INBOUND)
         return self._feed_plain(address, args, source)
 

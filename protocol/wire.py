@@ -2,9 +2,9 @@
 
 This module owns the byte layout of the ZeroMQ channels (topics and msgpack payload
 maps) and the order in which untrusted input is checked; the capped unpacker and the
-map -> message builders are in ``wire_maps``, the message classes and their field rules
-in ``messages``, the bounds in ``limits``, OSC in ``osc``.
-Sockets are not opened here.
+map -> message builders are in ``wire_maps``, the direct packing of ranks and skeletons (the
+same bytes) in ``wire_results``, the message classes and their field rules in ``messages``, the
+bounds in ``limits``, OSC in ``osc``. Sockets are not opened here.
 
 Wire format, protocol 1.x, as the ordered list of ZeroMQ frames::
 
@@ -70,6 +70,7 @@ from motionwords.protocol.messages import (
 )
 from motionwords.protocol.names import check_len
 from motionwords.protocol.wire_maps import BUILDERS, POS_DTYPE, frame_from_map, unpack_payload
+from motionwords.protocol.wire_results import rank_payload, skeleton_payload
 
 __all__ = [
     "FRAME_TOPIC_PREFIX",
@@ -225,6 +226,10 @@ def encode(msg: Message) -> list[bytes]:
     >>> decode(parts).joints
     ('hips',)
     """
+    if type(msg) is Rank and (payload := rank_payload(msg)) is not None:  # the same bytes (wire_results)
+        return [RANK_TOPIC_PREFIX + msg.stream.encode("utf-8"), payload]
+    if type(msg) is Skeleton:
+        return [SKELETON_TOPIC_PREFIX + msg.stream.encode("utf-8"), skeleton_payload(msg)]
     payload = msgpack.packb(to_map(msg), use_bin_type=True)
     topic = topic_of(msg)
     return [payload] if topic is None else [topic, payload]

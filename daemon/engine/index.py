@@ -4,8 +4,10 @@ Documents are whole clips and overlapping fixed-length segments of clips;
 :class:`MotionIndex` counts each document's motion words, weights them by TF-IDF,
 keeps the L2-normalised weights as postings grouped by word (CSR arrays) and scores a
 query histogram against every document by cosine similarity, touching only the
-postings of the query's words (Zhang 2008), then ranks clips by their best document
-(``index_ranking.py``: :class:`Ranking` arrays, :class:`Hit` records). Cutting clips into
+postings of the query's words (Zhang 2008; ``index_scoring.py``), then ranks clips by their
+best document (``index_ranking.py``: :class:`Ranking` arrays, :class:`Hit` records). A top-K
+query by :meth:`MotionIndex.rank_counts` gives the same answer without scoring every
+document of a large library (``index_topk.py``: exact pruning by score bounds). Cutting clips into
 documents lives in ``documents.py``
 (:func:`~motionwords.daemon.engine.documents.make_documents`), counting the documents' words
 into postings and checking loaded arrays in ``index_postings.py``, turning frames into words
@@ -33,18 +35,14 @@ from motionwords.daemon.engine.index_postings import (
     TF_VARIANTS,
     IndexArrays,
     count_postings,
-    ranges,
 )
 from motionwords.daemon.engine.index_ranking import ClipRanker, Hit, Ranking
+from motionwords.daemon.engine.index_scoring import checked_counts, checked_rank_args, dense_scores, query_vector
+from motionwords.daemon.engine.index_topk import PrunedRanker, worth_pruning
 
 __all__ = ["Hit", "Ranking", "MotionIndex", "IndexArrays", "IDF_VARIANTS", "TF_VARIANTS", "BM25_K1", "BM25_B"]
 
 log = logging.getLogger(__name__)
-
-#: Touched postings above which a query is scored word by word rather than with one
-#: gathered bincount (measured here: the gather's index arrays cost more than the loop's
-#: per-word overhead from some tens of thousands of postings on).
-_LOOP_ABOVE_POSTINGS = 32_768
 
 #: Accepted values of ``MotionIndex(idf=...)``.
 IDF_VARIANTS: tuple[str, ...] = ("log",)
@@ -124,6 +122,7 @@ class MotionIndex:
     n_clips_: int
     n_docs_: int
     rate_hz_: float
+    _pruned_ranker: PrunedRanker | None
 
     def __init__(self, stop_share: float = 0.5, idf: str = "log", tf: str = "linear") -> None:
         self.stop_share = stop_share
@@ -217,42 +216,35 @@ class MotionIndex:
             all 0 when the query holds only stop words or idf-0 words.
         """
         self._check_fitted()
-        c = np.asarray(counts)
-        if c.shape != (self.n_words,) or c.dtype.kind not in "fiu":
-            raise ValueError(f"counts must be numbers of shape ({self.n_words},); got {c.dtype} {c.shape}")
-        c = c.astype(np.float64, copy=False)
-        if not np.isfinite(c).all() or (c < 0).any():
-            raise ValueError("counts must be finite and non-negative")
-        return self._score_counts(c)
+        return self._score_counts(checked_counts(counts, self.n_words))
 
     def _score_counts(self, counts: NDArray[np.float64]) -> NDArray[np.float64]:
         """:meth:`score_counts` without validation: float (n_words,), finite, >= 0."""
-        q = counts * self._query_idf
-        words = np.flatnonzero(q)
-        if words.shape[0] == 0:
-            return np.zeros(self.n_docs_)
-        q = q[words]
-        q /= np.sqrt(q @ q)
-        starts = self.indptr_[words]
-        lengths = self.indptr_[words + 1] - starts
-        # The cost grows with the postings touched, not with n_docs * n_words. Either way
-        # every document's score is summed over the query's words in ascending order
-        # (bincount adds in the order of its input), so both give the same bits.
-        if int(lengths.sum()) < _LOOP_ABOVE_POSTINGS:
-            # Small: one gather over the words' posting slices, one weighted bincount.
-            pos = ranges(starts, lengths)
-            contrib = self.weights_[pos] * np.repeat(q, lengths)
-            scores = np.bincount(self.docs_[pos], weights=contrib,
-                                 minlength=self.n_docs_).astype(np.float64, copy=False)
-        else:
-            # Large: word by word into the scores (ids are distinct within a word, so the
-            # fancy += is exact), without materialising every touched position.
-            scores = np.zeros(self.n_docs_)
-            for a, b, weight in zip(starts.tolist(), (starts + lengths).tolist(), q):
-                docs = self.docs_[a:b]
-                scores[docs] += self.weights_[a:b] * weight
-        # float32 weights can carry a cosine of 1 to 1 + 1e-7; keep the documented range.
-        return np.minimum(scores, 1.0, out=scores)
+        words, q = query_vector(counts, self._query_idf)
+        return dense_scores(self.indptr_, self.docs_, self.weights_, words, q, self.n_docs_)
+
+    def rank_counts(self, counts: ArrayLike, top_k: int | None = 10,
+                    exclude_clip: int | Sequence[int] | None = None) -> Ranking:
+        """``rank(score_counts(counts), top_k, exclude_clip)``: the same answer, bit for bit and tie for tie.
+
+        With a ``top_k``, a large library is answered by pruning (``index_topk.py``): only the
+        documents whose score bound reaches the ``top_k``-th clip are scored. ``None`` ranks densely.
+        """
+        self._check_fitted()
+        c = checked_counts(counts, self.n_words)
+        top_k, excluded = checked_rank_args(top_k, exclude_clip, self.n_clips_)
+        words, q = query_vector(c, self._query_idf)
+        if top_k is not None and worth_pruning(int((self.indptr_[words + 1] - self.indptr_[words]).sum())):
+            got = self._pruned().rank(words, q, top_k, excluded)
+            if got is not None:
+                return got
+        return self._rank(dense_scores(self.indptr_, self.docs_, self.weights_, words, q, self.n_docs_),
+                          top_k, excluded)
+
+    def hits_from_counts(self, counts: ArrayLike, top_k: int | None = 10,
+                         exclude_clip: int | Sequence[int] | None = None) -> list[Hit]:
+        """:meth:`rank_counts` as :class:`Hit` records (what :meth:`query` returns)."""
+        return self.rank_counts(counts, top_k, exclude_clip).hits()
 
     def query(
         self,
@@ -285,7 +277,7 @@ class MotionIndex:
         if w.shape[0] and (w.min() < 0 or w.max() >= self.n_words):
             raise ValueError(f"word ids must lie in [0, {self.n_words}); got {w.min()}..{w.max()}")
         counts = np.bincount(w.astype(np.int64), minlength=self.n_words).astype(np.float64)
-        return self.hits_from_scores(self._score_counts(counts), top_k, exclude_clip)
+        return self.hits_from_counts(counts, top_k, exclude_clip)
 
     def hits_from_scores(
         self,
@@ -321,21 +313,23 @@ class MotionIndex:
         s = np.asarray(scores, dtype=np.float64)
         if s.shape != (self.n_docs_,) or not np.isfinite(s).all():
             raise ValueError(f"scores must be finite with shape ({self.n_docs_},); got {s.shape}")
-        if top_k is not None and (isinstance(top_k, bool) or not isinstance(top_k, (int, np.integer))
-                                  or top_k < 1):
-            raise ValueError(f"top_k must be an int >= 1 or None; got {top_k!r}")
-        excluded = None
-        if exclude_clip is not None:
-            excluded = np.atleast_1d(np.asarray(exclude_clip))
-            if excluded.size and (excluded.dtype.kind not in "iu" or excluded.min() < 0
-                                  or excluded.max() >= self.n_clips_):
-                raise ValueError(
-                    f"exclude_clip must be clip ids in [0, {self.n_clips_}); got {exclude_clip!r}"
-                )
-        clip_best = self._ranker.clip_best(s)
+        top_k, excluded = checked_rank_args(top_k, exclude_clip, self.n_clips_)
+        return self._rank(s, top_k, excluded)
+
+    def _rank(self, scores: NDArray[np.float64], top_k: int | None, excluded: NDArray[np.int64] | None) -> Ranking:
+        clip_best = self._ranker.clip_best(scores)
         if excluded is not None:
-            clip_best[excluded.astype(np.int64)] = 0.0
-        return self._ranker.rank(s, clip_best, None if top_k is None else int(top_k))
+            clip_best[excluded] = 0.0
+        return self._ranker.rank(scores, clip_best, top_k)
+
+    def _pruned(self) -> PrunedRanker:
+        """The pruned top-K ranker, built on first use (a document-major copy of the postings)."""
+        pruned = self._pruned_ranker
+        if pruned is None:
+            pruned = PrunedRanker(self.indptr_, self.docs_, self.weights_, self.doc_clip_, self.doc_start_s_,
+                                  self.doc_end_s_, self.n_clips_)
+            self._pruned_ranker = pruned
+        return pruned
 
     # --------------------------------------------------------------- properties
 
@@ -350,7 +344,8 @@ class MotionIndex:
         """Memory of the fitted index: its arrays and the query caches, bytes."""
         self._check_fitted()
         own = sum(a.nbytes for a in vars(self).values() if isinstance(a, np.ndarray))
-        return own + self._ranker.nbytes
+        pruned = 0 if self._pruned_ranker is None else self._pruned_ranker.nbytes
+        return own + self._ranker.nbytes + pruned
 
     @property
     def is_fitted(self) -> bool:
@@ -394,3 +389,4 @@ class MotionIndex:
         # documents grouped by clip for best-document-per-clip ranking.
         self._query_idf = np.where(self.stop_, 0.0, self.idf_)
         self._ranker = ClipRanker(self.doc_clip_, self.doc_start_s_, self.doc_end_s_, self.n_clips_)
+        self._pruned_ranker = None

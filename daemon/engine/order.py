@@ -5,16 +5,19 @@ every library clip as a short sequence: the feature columns (default the 38 limb
 z-scored over the library's frames, optionally projected on their ``dims`` principal axes (0,
 the default, keeps every column: fewer lost quality, tests/bench/quality_order.py), and
 averaged down to ``rate_hz`` (5 Hz by default: a 3 s clip is 15 frames, not 90). The candidates a
-cosine query returns are then scored by banded DTW against the query prepared the same way,
-every candidate at once (:func:`batch_dtw`: one numpy pass per query frame over a
-(candidates, frames) array, the row's horizontal steps folded into a prefix sum and
-``np.minimum.accumulate``), and re-ordered by a fusion of cosine and DTW cost
+cosine query returns are then scored by banded DTW against the query prepared the same way:
+dtaidistance's C code when the ``dtw`` extra is installed, else every candidate at once in
+numpy (``order_dtw.banded_dtw``: one pass per query frame over a (candidates, band) strip),
+the same numbers to rounding; and re-ordered by a fusion of cosine and DTW cost
 (``rerank.fuse``). The full-resolution reference is ``rerank.DtwReranker``.
 
 Live (``order_live.py``: ``LiveOrder``, ``rerank_top``), the window's rows are reduced the same way as
 they arrive and each hop's candidates are scored by subsequence DTW (the window may match any
 part of a clip: free start and end in the clip), around the span of the candidate's best
-document; the clips change places, the ranking's scores stay in place (best first).
+document; the clips change places, the ranking's scores stay in place (best first). The
+matcher's start/end events follow the cosine's clips (``live_events = "cosine"``, default;
+``LiveOrder.events_top``): the stage sees the re-ordered ranking, the events stay those of the
+plain window; or, with ``"reranked"``, the re-ordered clips.
 
 ``order_store.py`` writes and reads the library side beside an index (``order.npz``).
 Everything is behind ``[rerank]`` (:class:`RerankParams`). The default, ``method = "order"``
@@ -34,9 +37,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from motionwords.daemon.engine.dtw import band_frames, fast_dtw_module
+from motionwords.daemon.engine.order_dtw import banded_dtw
 from motionwords.daemon.engine.rerank import FUSIONS, DtwReranker, fuse
 
-__all__ = ["METHODS", "COLUMN_SETS", "RerankParams", "OrderReranker", "batch_dtw", "make_reranker"]
+__all__ = ["METHODS", "COLUMN_SETS", "LIVE_EVENTS", "RerankParams", "OrderReranker", "make_reranker"]
 
 #: Accepted values of ``[rerank] method``: no re-ranking, the reduced DTW of this module,
 #: or full-resolution DTW (``rerank.DtwReranker``, 15 Hz, every dimension; offline only).
@@ -44,6 +48,9 @@ METHODS: tuple[str, ...] = ("none", "order", "dtw")
 #: Accepted values of ``[rerank] columns``: the 38 limb columns (pose and velocity, no root
 #: motion, which the cosine's root vocabulary already weighs) or all 41.
 COLUMN_SETS: dict[str, tuple[int, ...] | None] = {"limbs": tuple(range(38)), "all": None}
+#: Accepted values of ``[rerank] live_events``: which candidates the live matcher's start and end
+#: events follow when ``live`` re-orders the rankings (``order_live.LiveOrder.events_top``).
+LIVE_EVENTS: tuple[str, ...] = ("reranked", "cosine")
 #: Floor of a column's standard deviation (as ``vocabulary.MIN_STD``).
 _MIN_STD = 1e-3
 #: Library frames the projection is fitted on at most (an even stride over the frames).
@@ -75,6 +82,11 @@ class RerankParams:
     live : bool
         Also re-order each live hop's candidates (``order_live.py``); offline queries use the
         index's ``order.npz`` whenever it is there.
+    live_events : {"reranked", "cosine"}
+        With ``live``, the candidates the matcher's start/end events follow: the hop's cosine
+        order (``"cosine"``, default: the events are those of ``live = false``, the rankings a
+        stage sees are re-ordered) or the re-ordered ranking (``"reranked"``). Like ``live``,
+        it is read when the daemon starts (``streams.LiveParams``), not from ``order.npz``.
     """
 
     method: str = "order"
@@ -86,6 +98,7 @@ class RerankParams:
     band: float = 0.1
     columns: str = "limbs"
     live: bool = False
+    live_events: str = "cosine"
 
     def __post_init__(self) -> None:
         if not isinstance(self.live, bool):
@@ -94,6 +107,8 @@ class RerankParams:
             raise ValueError(f"rerank.method must be one of {', '.join(METHODS)}; got {self.method!r}")
         if self.fusion not in FUSIONS:
             raise ValueError(f"rerank.fusion must be one of {', '.join(FUSIONS)}; got {self.fusion!r}")
+        if self.live_events not in LIVE_EVENTS:
+            raise ValueError(f"rerank.live_events must be one of {', '.join(LIVE_EVENTS)}; got {self.live_events!r}")
         if self.columns not in COLUMN_SETS:
             raise ValueError(f"rerank.columns must be one of {', '.join(COLUMN_SETS)}; got {self.columns!r}")
         for name, lo, hi in (("n_candidates", 2, 200), ("dims", 0, 41)):
@@ -107,84 +122,6 @@ class RerankParams:
                 raise ValueError(f"rerank.{name} must be a number in {'[' if name == 'alpha' else '('}"
                                  f"{low:g}, {high:g}]; got {x!r}")
 
-
-def batch_dtw(query: NDArray[np.float64], seqs: NDArray[np.float64], lengths: NDArray[np.intp],
-              band: int | float | None, subsequence: bool = False) -> NDArray[np.float64]:
-    """Summed squared-Euclidean cost of the best DTW path of one query against many sequences.
-
-    ``D[i, j] = |q_i - s_j|^2 + min(D[i-1, j-1], D[i-1, j], D[i, j-1])`` as ``dtw.dtw_distance``
-    (whose result is ``sqrt`` of this; equal to rounding), for every candidate at once. Row
-    ``i`` is one pass: ``E[j] = c[i, j] + min(D[i-1, j-1], D[i-1, j])``, and the horizontal
-    steps ``D[i, j] = min(E[j], c[i, j] + D[i, j-1])`` unroll to
-    ``S[j] + min_{k <= j}(E[k] - S[k])`` with ``S`` the row's prefix sum of costs, so
-    ``np.minimum.accumulate`` does them.
-
-    Parameters
-    ----------
-    query : float64 (n, d)
-    seqs : float64 (k, m, d)
-        Candidates padded to a common length ``m``; candidate ``c`` holds ``lengths[c]`` frames.
-    lengths : int (k,)
-        Frames of each candidate, in [1, m].
-    band : int, float or None
-        Sakoe-Chiba window (``dtw.band_frames``, per pair); ignored when ``subsequence``.
-    subsequence : bool
-        The query may match any stretch of a candidate: free start and end in the candidate
-        (``D[-1, j] = 0`` for every ``j``; the result is ``min_j D[n-1, j]``).
-
-    Returns
-    -------
-    float64 (k,)
-
-    Examples
-    --------
-    >>> q = np.array([[0.0], [1.0], [2.0]])
-    >>> s = np.array([[[0.0], [1.0], [1.0], [2.0]], [[1.0], [3.0], [0.0], [0.0]]])
-    >>> batch_dtw(q, s, np.array([4, 2]), None).round(3).tolist()
-    [0.0, 2.0]
-    >>> batch_dtw(np.array([[1.0], [2.0]]), s, np.array([4, 2]), None, subsequence=True).tolist()
-    [0.0, 1.0]
-    """
-    n, (k, m, _) = query.shape[0], seqs.shape
-    cols = np.arange(m)
-    valid = cols[None, :] < lengths[:, None]  # (k, m)
-    if subsequence or band is None:
-        allowed = valid[:, None, :]  # (k, 1, m): every row alike
-    else:
-        w = np.array([band_frames(band, n, int(mk)) for mk in lengths.tolist()])[:, None, None]
-        low = -np.maximum(0, n - lengths)[:, None, None] - w
-        high = np.maximum(0, lengths - n)[:, None, None] + w
-        diff = cols[None, None, :] - np.arange(n)[None, :, None]
-        allowed = (diff > low) & (diff < high) & valid[:, None, :]
-    # One 2-D product (not k batched ones, whose BLAS threads contended for the cores: 20x
-    # slower on a busy machine; einsum's own loop had the same p99 stalls).
-    cost = (seqs.reshape(k * m, -1) @ query.T).reshape(k, m, n).transpose(0, 2, 1)
-    cost *= -2.0
-    cost += (query * query).sum(axis=1)[None, :, None]
-    cost += (seqs * seqs).sum(axis=2)[:, None, :]
-    np.maximum(cost, 0.0, out=cost)
-    cost *= allowed  # 0 outside the band, so that the prefix sums stay finite
-    prefix = np.cumsum(cost, axis=2)
-    penalty = np.where(allowed, 0.0, np.inf)
-    # Per row: E - S (inf outside the band) before the running minimum, S (+ inf outside) after.
-    before = cost - prefix
-    before += penalty
-    after = prefix + penalty
-    # Rows carry a border column 0 at inf, so D[i-1, j-1] of j = 0 needs no special case.
-    row = np.full((k, m + 1), np.inf)
-    row[:, 1:] = (cost[:, 0] + penalty[:, 0]) if subsequence else after[:, 0]  # D[0, j]
-    spare = np.full((k, m + 1), np.inf)
-    for i in range(1, n):
-        e = spare[:, 1:]
-        np.minimum(row[:, 1:], row[:, :-1], out=e)
-        e += before[:, i]
-        np.minimum.accumulate(e, axis=1, out=e)
-        e += after[:, i]
-        spare, row = row, spare
-    last = row[:, 1:]
-    if subsequence:
-        return np.where(valid, last, np.inf).min(axis=1)
-    return last[np.arange(k), lengths - 1]
 
 class OrderReranker:
     """Re-rank a cosine ranking's top candidates by DTW on reduced sequences (see the module doc).
@@ -207,13 +144,18 @@ class OrderReranker:
         Principal axes of the scaled frames (identity when ``dims`` is 0 or >= the columns).
     seqs_ : float64 (n_clips, max_len, dims)
         Every library clip, reduced, zero-padded; ``lengths_`` its frames.
+    frames_ : float64 (sum of lengths_, dims)
+        The same clips one after the other; clip ``c`` starts at row ``starts_[c]``.
     """
 
     def __init__(self, params: RerankParams, source_rate_hz: float) -> None:
         self.params = params
         self.step = max(1, round(float(source_rate_hz) / params.rate_hz))
         cols = COLUMN_SETS[params.columns]
-        self._cols = slice(None) if cols is None else list(cols)
+        # A run of columns (the limbs are 0..37) as a slice: the same values as the list, no gather.
+        runs = cols is not None and cols == tuple(range(cols[0], cols[0] + len(cols)))
+        self._cols: slice | list[int] = (slice(None) if cols is None else
+                                         slice(cols[0], cols[0] + len(cols)) if runs else list(cols))
 
     def fit(self, clip_features: Sequence[ArrayLike]) -> OrderReranker:
         """Learn the scaling and projection from the library's frames; reduce every clip.
@@ -249,6 +191,8 @@ class OrderReranker:
         for i, r in enumerate(reduced):
             self.seqs_[i, : r.shape[0]] = r
         self.clip_sequences = [np.ascontiguousarray(r) for r in reduced]
+        self.frames_ = np.concatenate(self.clip_sequences)
+        self.starts_ = np.concatenate(([0], np.cumsum(self.lengths_)[:-1])).astype(np.intp)
 
     @property
     def n_candidates(self) -> int:
@@ -260,7 +204,7 @@ class OrderReranker:
 
     def reduce_rows(self, rows: ArrayLike) -> NDArray[np.float64]:
         """Rows scaled and projected, not averaged: float64 (n, dims) (live accumulates them)."""
-        return ((np.asarray(rows, dtype=np.float64)[:, self._cols] - self.shift_) / self.scale_) @ self.axes_
+        return ((np.asarray(rows)[:, self._cols] - self.shift_) / self.scale_) @ self.axes_
 
     def _reduce(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         return _decimate(((x - self.shift_) / self.scale_) @ self.axes_, self.step)
@@ -276,11 +220,8 @@ class OrderReranker:
             q = np.ascontiguousarray(query)
             total = np.array([fast.distance_fast(q, self.clip_sequences[i], window=band_frames(band, n, int(m)))
                               for i, m in zip(ids.tolist(), lengths.tolist())]) ** 2
-        else:
-            total = np.empty(ids.shape[0])
-            for group in _length_groups(lengths):
-                total[group] = batch_dtw(query, self.seqs_[ids[group], : int(lengths[group].max())],
-                                         lengths[group], band)
+        else:  # numpy: every candidate in one banded pass (order_dtw.banded_dtw)
+            total = banded_dtw(query, self.frames_, self.starts_[ids], lengths, band)
         return total / (n + lengths)
 
     def rerank(self, query_features: ArrayLike, clips: ArrayLike, scores: ArrayLike
@@ -319,18 +260,6 @@ def make_reranker(params: RerankParams, clip_features: Sequence[ArrayLike], sour
         return DtwReranker(n_candidates=params.n_candidates, band=params.band, step=2, fusion=params.fusion,
                            alpha=params.alpha, columns=COLUMN_SETS[params.columns]).fit(clip_features)
     return OrderReranker(params, source_rate_hz).fit(clip_features)
-
-
-def _length_groups(lengths: NDArray[np.intp], ratio: float = 1.5) -> list[NDArray[np.intp]]:
-    """Positions of ``lengths`` in groups of similar length (longest at most ``ratio`` x the
-    shortest), so that padding a group to its longest wastes little."""
-    order = np.argsort(lengths, kind="stable")
-    groups, start = [], 0
-    for pos in range(1, order.shape[0] + 1):
-        if pos == order.shape[0] or lengths[order[pos]] > ratio * lengths[order[start]]:
-            groups.append(order[start:pos])
-            start = pos
-    return groups
 
 
 def _decimate(x: NDArray[np.float64], step: int) -> NDArray[np.float64]:

@@ -3,7 +3,10 @@
 :class:`LiveOrder` reduces a stream's feature rows as :class:`~motionwords.daemon.engine.
 order.OrderReranker` reduced the library, and :func:`rerank_top` re-orders a hop's
 ``TopK`` by subsequence DTW of the window against the stretch of each candidate around its
-best document, fused with the cosine (``rerank.fuse``).
+best document, fused with the cosine (``rerank.fuse``). :meth:`LiveOrder.events_top` says
+which of the two orders the matcher's start/end events follow (``rerank.live_events``): its
+hysteresis was tuned on the cosine's candidates, so ``"cosine"`` keeps the events of the
+plain window while a stage sees the re-ordered ranking.
 """
 
 from __future__ import annotations
@@ -11,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from motionwords.daemon.engine.order import OrderReranker, batch_dtw
+from motionwords.daemon.engine.order import LIVE_EVENTS, OrderReranker
+from motionwords.daemon.engine.order_dtw import batch_dtw
 from motionwords.daemon.engine.rerank import fuse
 from motionwords.daemon.engine.scoring_tables import TopK
 
@@ -33,15 +37,26 @@ class LiveOrder:
         Fitted on the engine's library, shared by every stream.
     window_frames : int
         Source frames of the live window (``window_s * rate_hz``).
+    events : {"cosine", "reranked"}
+        What :meth:`events_top` picks (``rerank.live_events`` of the daemon's config).
     """
 
-    def __init__(self, reranker: OrderReranker, window_frames: int) -> None:
+    def __init__(self, reranker: OrderReranker, window_frames: int, events: str = "cosine") -> None:
         self.reranker = reranker
+        self.events = events
+        if self.events not in LIVE_EVENTS:
+            raise ValueError(f"events must be one of {', '.join(LIVE_EVENTS)}; got {self.events!r}")
         self.n_keep = max(2, -(-int(window_frames) // reranker.step))
         self._ring = np.zeros((self.n_keep, reranker.axes_.shape[1]))
         self._n_reduced = 0
         self._acc = np.zeros(reranker.axes_.shape[1])
         self._n_acc = 0
+
+    def events_top(self, cosine: TopK, reranked: TopK) -> TopK:
+        """The hop's candidates the matcher's events follow: ``reranked`` (:func:`rerank_top` of
+        ``cosine``) or, with ``events = "cosine"``, ``cosine`` itself. Both hold the same
+        scores in the same places; only the clips (and their documents) differ."""
+        return cosine if self.events == "cosine" else reranked
 
     def reset(self) -> None:
         self._n_reduced = 0

@@ -14,7 +14,15 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from motionwords.daemon.engine.scoring_tables import ScoringTables, TopK, clip_best, top_k
+from motionwords.daemon.engine.scoring_tables import (
+    SMALL_UPDATE,
+    ScoringTables,
+    TopK,
+    as_weights,
+    as_word_ids,
+    clip_best,
+    top_k,
+)
 
 __all__ = ["IncrementalScorer", "RESYNC_EVERY", "SMALL_UPDATE", "as_word_ids", "as_weights"]
 
@@ -25,43 +33,13 @@ log = logging.getLogger(__name__)
 #: so every 10k entries it adds about 0.03 us per entry, while drift stays near 1e-13 (see IncrementalScorer).
 RESYNC_EVERY = 10_000
 
-#: Pushes of at most this many words take the scalar path (Python ints, no
-#: temporary arrays): numpy's per-call overhead dominates a frame's single word.
-SMALL_UPDATE = 4
+#: Soft-word changes whose dot scatters wait for one np.add.at (IncrementalScorer._flush) at
+#: most: a hop's worth of a full window (3 frames of 9 words in and 9 out) and more.
+PENDING_MAX = 64
 
 #: Weight a soft removal may exceed the histogram by before it is refused: the summed
 #: float weights drift by ~1e-16 per update, far below this, far above nothing.
 _WEIGHT_SLACK = 1e-6
-
-
-def as_word_ids(words: ArrayLike, n_words: int, what: str, max_ndim: int = 1) -> NDArray[np.intp]:
-    """``words`` as an intp array of ids in ``[0, n_words)`` (ValueError naming ``what`` otherwise)."""
-    arr = np.asarray(words)
-    if arr.ndim == 0:
-        arr = arr.reshape(1)
-    if arr.ndim > max_ndim or (arr.size and arr.dtype.kind not in "iu"):
-        shape = "1-D" if max_ndim == 1 else "1-D or 2-D"
-        raise ValueError(f"{what} must be a {shape} integer array of word ids; got {arr.dtype} shape {arr.shape}")
-    arr = arr.astype(np.intp, copy=False)
-    if arr.size:
-        # min/max of a Python list beats two numpy reductions for a frame's few words.
-        low, high = (min(ws := arr.ravel().tolist()), max(ws)) if arr.size <= SMALL_UPDATE else (arr.min(), arr.max())
-        if low < 0 or high >= n_words:
-            raise ValueError(f"{what} holds word ids {low}..{high}; the vocabulary has {n_words} words")
-    return arr
-
-
-def as_weights(weights: ArrayLike, shape: tuple[int, ...], what: str) -> NDArray[np.float64]:
-    """``weights`` as float64 of ``shape``, finite and >= 0 (ValueError naming ``what`` otherwise)."""
-    arr = np.asarray(weights, dtype=np.float64)
-    if arr.ndim == 0 and shape != ():
-        arr = arr.reshape(1)
-    if arr.shape != shape:
-        raise ValueError(f"{what} must have the shape of its word ids {shape}; got {arr.shape}")
-    # One comparison pair rejects NaN, infinities and negatives alike.
-    if arr.size and not ((arr >= 0.0) & (arr < np.inf)).all():
-        raise ValueError(f"{what} must be finite and >= 0; got {arr.min()}..{arr.max()}")
-    return arr
 
 
 class IncrementalScorer:
@@ -140,6 +118,9 @@ class IncrementalScorer:
         self._sq_coef = tables.sq_coef.tolist()
         self._word_docs = tables.word_docs
         self._word_values = tables.word_values
+        self._n_postings = np.diff(tables.indptr).tolist()
+        # Soft updates' dot scatters not yet applied, oldest first: postings, values, d, n postings (_flush).
+        self._clear_pending()
 
     # -- state ------------------------------------------------------------------
     @property
@@ -152,6 +133,7 @@ class IncrementalScorer:
     @property
     def dot(self) -> NDArray[np.float64]:
         """float64 (n_docs,), read-only view of ``sum_w c_w idf_w W_dw``."""
+        self._flush()
         view = self._dot.view()
         view.flags.writeable = False
         return view
@@ -169,6 +151,7 @@ class IncrementalScorer:
     def reset(self) -> None:
         """Empty the histogram."""
         self._counts[:] = 0.0
+        self._clear_pending()
         self._dot[:] = 0.0
         self._sq_norm = 0.0
         self._n_weighted = 0
@@ -188,6 +171,7 @@ class IncrementalScorer:
                 self._counts[:] = np.bincount(ids, weights=w, minlength=t.n_words)
                 self._n_weighted = int(np.count_nonzero(self._weighted_mask[ids] & (w > 0.0)))
         c = self._counts
+        self._flush()
         fresh = np.bincount(t.docs, weights=c[t.posting_word] * t.values, minlength=t.n_docs)
         if log.isEnabledFor(logging.DEBUG) and fresh.size:
             log.debug("resync after %d entries: dot drifted by %.3g", self._since_resync,
@@ -334,26 +318,43 @@ class IncrementalScorer:
         self._tick(len(ent) + len(lea))
 
     def _apply_soft(self, changes: list[tuple[int, float, int]]) -> None:
-        # _apply of each (w, d, n) in order, the dot scatter as one np.add.at: it adds in
-        # index order, so every document gets the very sums, in the very order, of one
-        # fancy-index += per word (d * W equals W for d = 1, and x + (-W) is x - W).
-        docs_list, values_list = [], []
-        counts, word_docs, word_values, sq_coef, weighted = (
-            self._counts, self._word_docs, self._word_values, self._sq_coef, self._weighted)
+        # _apply of each (w, d, n) in order, the dot scatter deferred to _flush (the next
+        # read of dot, or PENDING_MAX words): counts, sq_norm and n_weighted move here.
+        counts, word_docs, word_values, sq_coef, weighted, n_postings = (
+            self._counts, self._word_docs, self._word_values, self._sq_coef, self._weighted, self._n_postings)
         for w, d, n in changes:
             c = float(counts[w])
             counts[w] = c + d
-            docs = word_docs[w]
-            if docs.size:
-                docs_list.append(docs)
-                values_list.append(d * word_values[w])
+            if n_postings[w]:
+                self._pending_docs.append(word_docs[w])
+                self._pending_values.append(word_values[w])
+                self._pending_d.append(d)
+                self._pending_n.append(n_postings[w])
             self._sq_norm += sq_coef[w] * d * (2 * c + d)
             if weighted[w]:
                 self._n_weighted += n
-        if len(docs_list) == 1:
-            self._dot[docs_list[0]] += values_list[0]
-        elif docs_list:
-            np.add.at(self._dot, np.concatenate(docs_list), np.concatenate(values_list))
+        if len(self._pending_d) >= PENDING_MAX:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Apply :meth:`_apply_soft`'s deferred scatters as one np.add.at: it adds in index order, so each
+        document gets the sums, in the order, of ``dot[docs_w] += d * W_w`` per word as they came (a word's
+        docs are unique); d repeated over the concatenated postings gives the same IEEE products."""
+        if not self._pending_d:
+            return
+        if len(self._pending_d) == 1:  # fancy-index += (unique docs): the same as np.add.at
+            self._dot[self._pending_docs[0]] += self._pending_d[0] * self._pending_values[0]
+        else:
+            values = np.concatenate(self._pending_values)
+            values *= np.array(self._pending_d, dtype=np.float64).repeat(np.array(self._pending_n))
+            np.add.at(self._dot, np.concatenate(self._pending_docs), values)
+        self._clear_pending()
+
+    def _clear_pending(self) -> None:
+        self._pending_docs: list[NDArray[np.intp]] = []
+        self._pending_values: list[NDArray[np.float64]] = []
+        self._pending_d: list[float] = []
+        self._pending_n: list[int] = []
 
     def _update_bulk_soft(self, ent: NDArray[np.intp], lea: NDArray[np.intp], ew: NDArray[np.float64] | None,
                           lw: NDArray[np.float64] | None) -> None:
@@ -375,6 +376,8 @@ class IncrementalScorer:
     def _apply(self, w: int, d: float, n: int) -> None:
         # Word w's weight changes by d over n entries of weight > 0 (d == n for hard words).
         # Docs are unique within one word, so fancy-index += is an exact scatter.
+        if self._pending_d:
+            self._flush()  # the soft scatters before this one, in order
         c = float(self._counts[w])
         self._counts[w] = c + d
         docs = self._word_docs[w]
@@ -411,6 +414,7 @@ class IncrementalScorer:
         Clipped to [0, 1] like ``MotionIndex.score_counts``: float32 weights can put a
         perfect match at 1 + 1e-7, and drift can leave a true 0 at -1e-17.
         """
+        self._flush()
         if self._n_weighted == 0 or self._sq_norm <= 0.0:
             return np.zeros(self.tables.n_docs, dtype=np.float64)
         out = self._dot / np.sqrt(self._sq_norm)
@@ -426,6 +430,7 @@ class IncrementalScorer:
         best_doc : int64 (n_clips,)
             The document reaching it, lowest id on ties (-1 for clips without documents).
         """
+        self._flush()
         if self._n_weighted == 0 or self._sq_norm <= 0.0:
             return clip_best(self.tables, np.zeros(self.tables.n_docs))
         # Dividing by a positive constant preserves the order, so reduce the raw dot

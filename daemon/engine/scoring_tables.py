@@ -5,7 +5,8 @@ list, CSR postings, each document's clip), validated once (a bad table raises
 ``IndexFormatError``) and shared read-only by every stream, with the per-word and
 per-clip layouts derived from them once. :func:`clip_best` turns document scores into
 each clip's best score and document over that per-clip layout, and :func:`top_k` the
-clips' best into a :class:`TopK` (best first, ties by clip id).
+clips' best into a :class:`TopK` (best first, ties by clip id). :func:`as_word_ids` and
+:func:`as_weights` check words and weights against the tables' vocabulary.
 """
 
 from __future__ import annotations
@@ -14,11 +15,47 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from motionwords.protocol.errors import IndexFormatError
 
-__all__ = ["ScoringTables", "TopK", "clip_best", "top_k"]
+__all__ = ["ScoringTables", "TopK", "clip_best", "top_k", "as_word_ids", "as_weights", "SMALL_UPDATE"]
+
+#: Pushes of at most this many words take the scalar path (Python ints, no
+#: temporary arrays): numpy's per-call overhead dominates a frame's single word.
+SMALL_UPDATE = 4
+
+
+
+def as_word_ids(words: ArrayLike, n_words: int, what: str, max_ndim: int = 1) -> NDArray[np.intp]:
+    """``words`` as an intp array of ids in ``[0, n_words)`` (ValueError naming ``what`` otherwise)."""
+    arr = np.asarray(words)
+    if arr.ndim == 0:
+        arr = arr.reshape(1)
+    if arr.ndim > max_ndim or (arr.size and arr.dtype.kind not in "iu"):
+        shape = "1-D" if max_ndim == 1 else "1-D or 2-D"
+        raise ValueError(f"{what} must be a {shape} integer array of word ids; got {arr.dtype} shape {arr.shape}")
+    arr = arr.astype(np.intp, copy=False)
+    if arr.size:
+        # min/max of a Python list beats two numpy reductions for a frame's few words.
+        low, high = (min(ws := arr.ravel().tolist()), max(ws)) if arr.size <= SMALL_UPDATE else (arr.min(), arr.max())
+        if low < 0 or high >= n_words:
+            raise ValueError(f"{what} holds word ids {low}..{high}; the vocabulary has {n_words} words")
+    return arr
+
+
+def as_weights(weights: ArrayLike, shape: tuple[int, ...], what: str) -> NDArray[np.float64]:
+    """``weights`` as float64 of ``shape``, finite and >= 0 (ValueError naming ``what`` otherwise)."""
+    arr = np.asarray(weights, dtype=np.float64)
+    if arr.ndim == 0 and shape != ():
+        arr = arr.reshape(1)
+    if arr.shape != shape:
+        raise ValueError(f"{what} must have the shape of its word ids {shape}; got {arr.shape}")
+    # One comparison pair rejects NaN, infinities and negatives alike.
+    if arr.size and not ((arr >= 0.0) & (arr < np.inf)).all():
+        raise ValueError(f"{what} must be finite and >= 0; got {arr.min()}..{arr.max()}")
+    return arr
+
 
 
 @dataclass(frozen=True, eq=False)

@@ -15,7 +15,7 @@ k-means; storing the set lives in ``store.py``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -191,6 +191,7 @@ def fit_vocabulary_set(
     seed: int = 0,
     max_fit_frames: int = 100_000,
     n_init: int = 3,
+    fit_all: Callable[[list[Vocabulary], list[NDArray[np.float64]]], list[Vocabulary]] | None = None,
 ) -> VocabularySet:
     """Fit one :class:`Vocabulary` per block on its columns of ``features``.
 
@@ -206,6 +207,10 @@ def fit_vocabulary_set(
         ``len(block.columns)``); ``None`` weighs every column 1.
     scaling, seed, max_fit_frames, n_init
         As :class:`Vocabulary`; every block uses the same ones.
+    fit_all : callable or None
+        ``fit_all(vocabularies, arrays)`` fits each unfitted vocabulary on its block's
+        columns and returns them in order (the build passes ``daemon/vocabulary_threads.py``'s,
+        which fits them side by side); None fits them one after the other here.
 
     Returns
     -------
@@ -218,11 +223,12 @@ def fit_vocabulary_set(
     weights = [None] * len(blocks) if column_weights is None else list(column_weights)
     if len(weights) != len(blocks):
         raise ValueError(f"{len(weights)} column weight arrays for {len(blocks)} blocks")
-    vocabularies = []
-    for block, k, w in zip(blocks, n_words, weights):
+    for block in blocks:
         if block.columns[-1] >= x.shape[1]:
             raise ValueError(f"block {block.name!r} reads column {block.columns[-1]}; features have {x.shape[1]}")
-        vocab = Vocabulary(n_words=k, scaling=scaling, seed=seed, max_fit_frames=max_fit_frames, n_init=n_init,
-                           weights=w)
-        vocabularies.append(vocab.fit(x[:, list(block.columns)]))
+    unfitted = [Vocabulary(n_words=k, scaling=scaling, seed=seed, max_fit_frames=max_fit_frames, n_init=n_init,
+                           weights=w) for k, w in zip(n_words, weights)]
+    columns = [x if len(b.columns) == x.shape[1] else x[:, list(b.columns)] for b in blocks]
+    vocabularies = ([v.fit(c) for v, c in zip(unfitted, columns)] if fit_all is None
+                    else fit_all(unfitted, columns))
     return VocabularySet(vocabularies, blocks, x.shape[1])

@@ -10,18 +10,23 @@
    make every copy after the first a cache hit and the "cold" build a cached one), built
    cold (empty ``build.cache_dir`` in /tmp) then again with that parse cache. Each stage
    is timed: parse + features (the pool's wall time, and the workers' own seconds for parse
-   and for features, summed over files: ``BuildSummary.worker_seconds``), each vocabulary's
-   k-means (``Vocabulary.fit``, timed by wrapping it in this process, where ``fit_library``
-   runs), word assignment of the library (``transform``/``transform_soft``), the index fit
-   (``MotionIndex.fit``) and save. ``--variant NAME:KEY=VALUE,...`` adds builds with other
+   and for features, summed over files: ``BuildSummary.worker_seconds``; clips whose features
+   came from the cache too), the vocabularies' k-means (``build_fit.fit_vocabulary``, wall;
+   and each vocabulary's ``Vocabulary.fit`` on its own thread: they run side by side), the
+   library's words (``build_fit.clip_words``), the index fit (``MotionIndex.fit``), the order
+   re-ranker's fit (as ``motionwords build`` does) and save, each timed by wrapping it in this
+   process, where ``fit_library`` runs. ``--variant NAME:KEY=VALUE,...`` adds builds with other
    settings, each cold then cached, in the same run (e.g. the fast k-means settings).
+
+``bench_build_trees.py`` runs the ``motionwords build`` command of two trees alternately.
 
 Nothing is written in the project: every copy, cache and index lives in a temporary folder.
 
-    python tests/bench/bench_build_scaling.py [--scales 1,4] [--rounds 2]
+    python tests/bench/bench_build_scaling.py [--scales 1,4] [--rounds 2] [--quick]
     python tests/bench/bench_build_scaling.py --scales 1,4,16      # the issue's full table
     python tests/bench/bench_build_scaling.py --scales 1,16 \
         --variant fast:build.max_fit_frames=20000,build.kmeans_n_init=1   # today's against the fast k-means
+    python tests/bench/bench_build_scaling.py --scales 16 --kmeans-caps 32000,64000,100000   # k-means CPU per cap
 """
 
 from __future__ import annotations
@@ -39,10 +44,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import machine  # noqa: E402
 
-from motionwords.daemon import build, parse_files  # noqa: E402
+from motionwords.daemon import build, build_fit, parse_files  # noqa: E402
 from motionwords.daemon.config import load_config, parse_overrides  # noqa: E402
 from motionwords.daemon.engine import index as index_module  # noqa: E402
-from motionwords.daemon.engine import vocabularies, vocabulary  # noqa: E402
+from motionwords.daemon.engine import vocabulary  # noqa: E402
+from motionwords.daemon.engine.order import OrderReranker  # noqa: E402
 from motionwords.protocol import rigs  # noqa: E402
 from motionwords.protocol.bvh import read_bvh  # noqa: E402
 from motionwords.protocol.kinematics import forward_kinematics  # noqa: E402
@@ -69,11 +75,20 @@ def _timed(name: str, fn):
 
 def _instrument() -> None:
     """Wrap the fit stages (bench only: they run in this process, inside build.fit_library)."""
-    vocabulary.Vocabulary.fit = _timed("kmeans", vocabulary.Vocabulary.fit)
-    vocabulary.Vocabulary.transform = _timed("words", vocabulary.Vocabulary.transform)
-    vocabularies.VocabularySet.transform = _timed("words", vocabularies.VocabularySet.transform)
-    vocabularies.VocabularySet.transform_soft = _timed("words", vocabularies.VocabularySet.transform_soft)
+    fit = vocabulary.Vocabulary.fit
+
+    def timed_fit(self, features):  # each vocabulary on its own thread: keyed by its columns, in block order
+        t0 = time.perf_counter()
+        try:
+            return fit(self, features)
+        finally:
+            _timings[f"kmeans {np.shape(features)[1]:03d}"].append(time.perf_counter() - t0)
+
+    vocabulary.Vocabulary.fit = timed_fit
+    build_fit.fit_vocabulary = _timed("vocabularies", build_fit.fit_vocabulary)
+    build_fit.clip_words = _timed("words", build_fit.clip_words)
     index_module.MotionIndex.fit = _timed("index", index_module.MotionIndex.fit)
+    OrderReranker.fit = _timed("order", OrderReranker.fit)
     build.save_index = _timed("save", build.save_index)
 
 
@@ -110,7 +125,7 @@ def parse_ceiling(files: list[Path], rounds: int, rate_hz: float) -> None:
     print(f"  rig map + features        {features:6.2f} s ({n_frames / features:,.0f} source frames/s)")
 
 
-def _copies(files: list[Path], scale: int, folder: Path) -> list[Path]:
+def copies(files: list[Path], scale: int, folder: Path) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     out = []
     for k in range(scale):
@@ -129,16 +144,41 @@ def _build(paths: list[Path], work: Path, cache: Path, labels: Path | None,
     _timings.clear()
     config = load_config(None, {"build.cache_dir": str(cache), **sets}).build
     t0 = time.perf_counter()
-    summary = build.build_index(paths, work / "index", config, labels_csv=labels, progress=None)
+    summary = build.build_index(paths, work / "index", config, labels_csv=labels, progress=None,
+                                rerank=load_config().rerank)  # as `motionwords build` does
     wall = time.perf_counter() - t0
     stages = {"parse+features": summary.seconds["parse+features"],
               "parse (workers)": summary.worker_seconds.get("parse", 0.0),
-              "features (workers)": summary.worker_seconds.get("features", 0.0)}
-    for i, s in enumerate(_timings["kmeans"]):
-        stages[f"k-means {i + 1}"] = s
-    for name in ("words", "index", "save"):
+              "features (workers)": summary.worker_seconds.get("features", 0.0),
+              "features cached": float(summary.n_features_cached),
+              "k-means": sum(_timings["vocabularies"])}
+    # Block order (all 41 columns, limbs 38, root 3): widest first.
+    for i, key in enumerate(sorted((k for k in _timings if k.startswith("kmeans ")), reverse=True)):
+        stages[f"k-means {i + 1}"] = sum(_timings[key])
+    for name in ("words", "index", "order", "save"):
         stages[name] = sum(_timings[name])
     return wall, stages, summary
+
+
+def kmeans_caps(files: list[Path], scale: int, caps: list[int]) -> int:
+    """The vocabularies' k-means (``build_fit.fit_vocabulary``) on one thread, for each sample cap."""
+    from threadpoolctl import threadpool_limits
+
+    with tempfile.TemporaryDirectory(prefix="mw-caps-") as tmp:
+        config = load_config(None, {"build.cache_dir": tmp}).build
+        clips, _ = build.load_clips(files, config, progress=None)
+    clips = clips * scale  # the k-means reads the frames only: exact copies, as the build's copies are
+    n_frames = sum(c.n_frames for c in clips)
+    for cap in caps:
+        config = load_config(None, {"build.max_fit_frames": cap, "build.n_jobs": 1}).build
+        with threadpool_limits(1):
+            c0, t0 = time.process_time(), time.perf_counter()
+            build_fit.fit_vocabulary(clips, config)
+            cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+        print(f"{scale}x ({n_frames:,} frames), max_fit_frames {cap:,}: k-means on one thread {cpu:.1f} s CPU "
+              f"({wall:.1f} s wall)", flush=True)
+    print(machine.load_note() + " (at the end)")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -149,7 +189,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...",
                         help="also build with these settings (each its own cold + cached builds)")
     parser.add_argument("--no-default", action="store_true", help="build the variants only")
+    parser.add_argument("--quick", action="store_true", help="bandai1 and 4 copies, one parse round")
+    parser.add_argument("--kmeans-caps", default="", metavar="N,N,...",
+                        help="instead of builds: CPU seconds of the vocabularies' k-means on one thread for each "
+                             "build.max_fit_frames, on the largest --scales copy of the library's clips")
     args = parser.parse_args(argv)
+    if args.quick:
+        args.scales, args.rounds = "1,4", 1
     variants: list[tuple[str, dict[str, object]]] = [] if args.no_default else [("default", {})]
     for spec in args.variant:
         name, _, pairs = spec.partition(":")
@@ -162,13 +208,16 @@ def main(argv: list[str] | None = None) -> int:
     print(machine.describe())
     if args.rounds:
         parse_ceiling(files, args.rounds, load_config(None, {}).build.rate_hz)
+    if args.kmeans_caps:
+        return kmeans_caps(files, max(int(s) for s in args.scales.split(",")),
+                           [int(c) for c in args.kmeans_caps.split(",")])
     _instrument()
     rows = []
-    names = ["k-means 1", "k-means 2", "k-means 3"]
+    names = ["k-means", "k-means 1", "k-means 2", "k-means 3"]
     for scale in (int(s) for s in args.scales.split(",")):
         with tempfile.TemporaryDirectory(prefix="mw-build-") as tmp:
             work = Path(tmp)
-            paths = _copies(files, scale, work / "lib")
+            paths = copies(files, scale, work / "lib")
             mb = sum(p.stat().st_size for p in paths) / 1e6
             for name, sets in variants:
                 for kind in ("cold", "cached"):
@@ -181,15 +230,16 @@ def main(argv: list[str] | None = None) -> int:
                     print("    " + machine.load_note(), flush=True)
     print("\n| library | settings | build | clips | frames | wall s | parse+features s (MB/s of BVH) | "
           "parse s (workers) | features s (workers) | "
-          + " | ".join(f"{n} s" for n in names) + " | words s | index s | save s | s per 400k frames (target) |")
-    print("|---|---|---|---|---|---|---|---|---|" + "---|" * (len(names) + 4))
+          + " | ".join(f"{n} s" for n in names) + " | words s | index s | order s | save s | "
+          "s per 400k frames (target) |")
+    print("|---|---|---|---|---|---|---|---|---|" + "---|" * (len(names) + 5))
     for scale, name, kind, n_clips, n_frames, mb, wall, st in rows:
         pf = st["parse+features"]
         target = TARGET_COLD_S if kind == "cold" else TARGET_CACHED_S
         print(f"| {scale}x | {name} | {kind} | {n_clips:,} | {n_frames:,} | {wall:.1f} | {pf:.1f} ({mb / pf:.0f}) | "
               f"{st['parse (workers)']:.1f} | {st['features (workers)']:.1f} | "
               + " | ".join(f"{st.get(n, float('nan')):.1f}" for n in names)
-              + f" | {st['words']:.1f} | {st['index']:.1f} | {st['save']:.1f} | "
+              + f" | {st['words']:.1f} | {st['index']:.1f} | {st['order']:.1f} | {st['save']:.1f} | "
               f"{wall / n_frames * TARGET_FRAMES:.1f} (<= {target:g}) |")
     print(machine.load_note() + " (at the end)")
     return 0

@@ -54,6 +54,7 @@ import zmq
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_daemon  # noqa: E402
 import machine  # noqa: E402
+from bench_osc import udp_drops  # noqa: E402
 
 from motionwords.clients.control import NoAnswer, request  # noqa: E402
 from motionwords.clients.schedule import load_sources  # noqa: E402
@@ -110,7 +111,7 @@ def frames_of(sources, n_streams: int, n_frames: int, tag: str) -> list[list[Fra
     return out
 
 
-def start_daemon(index: Path, osc_port: int, max_streams: int) -> subprocess.Popen:
+def start_daemon(index: Path, osc_port: int, max_streams: int, osc_buffer: int | None = None) -> subprocess.Popen:
     p = bench_daemon.PORTS
     cmd = [sys.executable, "-m", "motionwords.daemon.cli", "serve", "--index", str(index),
            "--set", f'zmq.frames="tcp://127.0.0.1:{p["frames"]}"',
@@ -119,7 +120,8 @@ def start_daemon(index: Path, osc_port: int, max_streams: int) -> subprocess.Pop
            "--set", "osc.enabled=true", "--set", f'osc.listen="127.0.0.1:{osc_port}"',
            "--set", "osc.destinations=[]", "--set", f"limits.max_streams={max_streams}",
            "--set", "streams.max_frame_rate_hz=1000000.0", "--set", "streams.idle_timeout_s=2.0",
-           "--set", "service.log_level=\"WARNING\""]
+           "--set", "service.log_level=\"WARNING\"",
+           *(("--set", f"osc.receive_buffer_bytes={osc_buffer}") if osc_buffer else ())]
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
     for _ in range(300):
         try:
@@ -237,7 +239,9 @@ def latency_run(ctx, frames: list[list[Frame]], seconds: float, pid: int, osc_ad
         def send(k: int, i: int) -> None:
             udp.sendto(payloads[k][i], osc_addr)
     time.sleep(0.5)  # bench only: let the connections settle before the clock starts
+    kernel_before = udp_drops(osc_addr[1]) if osc_addr is not None else None
     before = bench_daemon.status(ctx)
+    cpu_before, wall_before = bench_daemon.cpu_s(pid), time.perf_counter()
     rss_before = machine.rss_mb(pid)
     tag = frames[0][0].stream[:-1]
     sent_at = np.zeros(n)
@@ -258,14 +262,19 @@ def latency_run(ctx, frames: list[list[Frame]], seconds: float, pid: int, osc_ad
                 daemon_ms.append(msg.latency_ms)
                 e2e_ms.append((now - sent_at[msg.seq]) * 1e3)
 
+    late_s = np.zeros(n)  # how late this sender starts each tick: is it the sender that cannot keep up?
+    send_cpu_s = 0.0
     t0 = time.perf_counter()
     for i in range(n):
         due = t0 + i / 120.0
         while (now := time.perf_counter()) < due:
             take(max(0, int((due - now) * 1000)))
         sent_at[i] = time.perf_counter()
+        late_s[i] = sent_at[i] - due
+        cpu0 = time.process_time()
         for k in range(len(frames)):
             send(k, i)
+        send_cpu_s += time.process_time() - cpu0
     deadline = time.perf_counter() + 5.0
     after = before
     while time.perf_counter() < deadline:
@@ -275,6 +284,9 @@ def latency_run(ctx, frames: list[list[Frame]], seconds: float, pid: int, osc_ad
             take(200)
             break
     rss_after = machine.rss_mb(pid)
+    kernel_after = udp_drops(osc_addr[1]) if osc_addr is not None else None
+    cpu_after, wall_after = bench_daemon.cpu_s(pid), time.perf_counter()
+    loop_cpu_s = cpu_after[0] - cpu_before[0] if cpu_before and cpu_after else float("nan")
     # A daemon that fell behind still has frames queued: let it drain (not timed) so that the
     # next run's counters and latencies are its own.
     catch_up_s = time.perf_counter()
@@ -297,7 +309,11 @@ def latency_run(ctx, frames: list[list[Frame]], seconds: float, pid: int, osc_ad
     return {"ranks": len(daemon_ms), "daemon": q(daemon_ms), "e2e": q(e2e_ms), "sent": n * len(frames),
             "processed": after["frames_in"] - before["frames_in"],
             "drops": sum(after["drops"].values()) - sum(before["drops"].values()),
-            "rss_delta_mb": rss_after - rss_before, "catch_up_s": catch_up_s}
+            "rss_delta_mb": rss_after - rss_before, "catch_up_s": catch_up_s,
+            "late_ms": tuple(np.percentile(late_s * 1e3, [99, 100])), "send_us": send_cpu_s / (n * len(frames)) * 1e6,
+            "kernel_drops": None if kernel_before is None or kernel_after is None else kernel_after - kernel_before,
+            "loop_us": loop_cpu_s / max(after["frames_in"] - before["frames_in"], 1) * 1e6,
+            "loop_share": loop_cpu_s / (wall_after - wall_before)}
 
 
 # --------------------------------------------------------------------------- in process
@@ -408,6 +424,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--throughput-seconds", type=float, default=6.0)
     parser.add_argument("--streams", default="1,16,64", help="stream counts of the latency runs")
     parser.add_argument("--transports", default="zmq,osc", help="inputs of the latency runs (zmq, osc)")
+    parser.add_argument("--osc-buffer", type=int, help="the daemon's osc.receive_buffer_bytes (default: its own)")
     parser.add_argument("--profile", action="store_true", help="cProfile StreamTable.handle_many in process")
     parser.add_argument("--profile-frames", type=int, default=400, help="frames per stream in process")
     parser.add_argument("--quick", action="store_true",
@@ -436,7 +453,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\ntransport ceiling (SUB recv + {frame_decoder().__name__}, 16 streams, same sender): "
               f"{ceiling_fps:,.0f} frames/s, {ceiling_cpu:.1f} us CPU/frame; receive alone (no decode) "
               f"{recv_fps:,.0f} frames/s, {recv_cpu:.1f} us CPU/frame", flush=True)
-        proc = start_daemon(index, osc_port, max_streams=4 * max(counts) + 64)
+        proc = start_daemon(index, osc_port, max_streams=4 * max(counts) + 64, osc_buffer=args.osc_buffer)
         rows = []
         try:
             rss0 = machine.rss_mb(proc.pid)
@@ -463,7 +480,13 @@ def main(argv: list[str] | None = None) -> int:
                           f"{r['e2e'][0]:.2f}/{r['e2e'][1]:.2f}/{r['e2e'][2]:.2f} ms, "
                           f"processed {r['processed']}/{r['sent']} within 5 s of the last frame "
                           f"(the rest {r['catch_up_s']:.1f} s later), drops {r['drops']}, "
-                          f"RSS +{r['rss_delta_mb']:.1f} MB", flush=True)
+                          f"RSS +{r['rss_delta_mb']:.1f} MB; daemon loop {r['loop_us']:.1f} us CPU per frame taken "
+                          f"({r['loop_share']:.0%} of a core over the run); "
+                          f"sender {r['send_us']:.1f} us CPU per frame sent, "
+                          f"ticks late p99/max {r['late_ms'][0]:.2f}/{r['late_ms'][1]:.2f} ms"
+                          + ("" if r["kernel_drops"] is None else
+                             f"; UDP datagrams the kernel dropped (receive buffer full) {r['kernel_drops']}"),
+                          flush=True)
                     time.sleep(2.5)
             rss_end = machine.rss_mb(proc.pid)
         finally:

@@ -13,10 +13,17 @@ takes minutes per fit on this machine; ``--refit`` fits them again at every scal
 
 - word assignment: ``build.word_counts(vocabulary, features, config)`` (the soft words of
   the three vocabularies; eval starts its clock after it, the issue's target includes it);
-- scoring: ``index.score_counts(counts)`` + ``index.rank(scores, top_k, own clip)`` (arrays;
-  ``hits_from_scores`` on a tree without ``rank``) with ``top_k`` None (every clip ranked, as
-  eval does) and 10 (what a live ranking needs); and, as its own column, scoring with a ``Hit``
-  built for every clip (``hits_from_scores``, the starting tree's only way).
+- scoring: ``index.score_counts(counts)`` + ``index.rank(scores, None, own clip)`` (arrays;
+  ``hits_from_scores`` on a tree without ``rank``): every clip ranked, as eval does; the top 10
+  (what ``motionwords query`` and a live ranking need) by ``index.rank_counts(counts, 10, own
+  clip)``, which prunes on a large library with the same answer (``score_counts`` + ``rank`` on a
+  tree without it); and, as its own column, scoring with a ``Hit`` built for every clip
+  (``hits_from_scores``, the starting tree's only way).
+
+A second table gives a top-10 query (words + ``rank_counts``, timed in a loop of its own, query
+after query as ``motionwords query`` runs them) at each scale and its ratio to 1x: a ranking of
+every clip returns one row per scoring clip (11,000 at 64x), so only the top-K query can cost
+less than in proportion to the library.
 
 Prints median and p99 of each part (wall clock, and this thread's CPU time, which other load
 moves much less), the ratio of every scale to 1x, the index's memory per 1,000 library clips
@@ -148,13 +155,23 @@ def ranked(index, scores, top_k: int | None, exclude: int):
     return rank(scores, top_k, exclude) if rank is not None else index.hits_from_scores(scores, top_k, exclude)
 
 
+def ranked_counts(index, counts, top_k: int | None, exclude: int):
+    """The query's ranking from its word counts: ``index.rank_counts`` (pruned exact top-K since issue 14)
+    when the index has it, else :func:`ranked` of ``score_counts`` (every document scored)."""
+    rank_counts = getattr(index, "rank_counts", None)
+    if rank_counts is not None:
+        return rank_counts(counts, top_k, exclude)
+    return ranked(index, index.score_counts(counts), top_k, exclude)
+
+
 PARTS = ("words", "score_all", "score_top10", "hits_all")
 
 
 def _time_queries(vocabulary, index, config, queries: list[Clip], repeat: int) -> dict[str, np.ndarray]:
     """us per query part, wall clock (``words`` ...) and this thread's CPU time (``cpu_words`` ...).
 
-    Parts: word assignment; scoring with every clip ranked and with the top 10 (:func:`ranked`);
+    Parts: word assignment; scoring with every clip ranked (:func:`ranked`) and with the top 10
+    (:func:`ranked_counts`: pruned where the tree has ``rank_counts``);
     and scoring with a ``Hit`` built for every clip (``hits_from_scores``, as before ``rank``).
     The CPU time leaves out the time the thread waited for a core: on a loaded machine it stays
     nearer the quiet figure while the wall clock grows with the load.
@@ -169,7 +186,7 @@ def _time_queries(vocabulary, index, config, queries: list[Clip], repeat: int) -
             t1, c1 = clock(), thread()
             ranked(index, index.score_counts(counts), None, q)
             t2, c2 = clock(), thread()
-            ranked(index, index.score_counts(counts), 10, q)
+            ranked_counts(index, counts, 10, q)
             t3, c3 = clock(), thread()
             index.hits_from_scores(index.score_counts(counts), None, q)
             t4, c4 = clock(), thread()
@@ -178,6 +195,23 @@ def _time_queries(vocabulary, index, config, queries: list[Clip], repeat: int) -
                 wall[name].append((ticks[k + 1][0] - ticks[k][0]) / 1e3)
                 cpu[name].append((ticks[k + 1][1] - ticks[k][1]) / 1e3)
     return {**{n: np.array(v) for n, v in wall.items()}, **{f"cpu_{n}": np.array(v) for n, v in cpu.items()}}
+
+
+def _time_top10(vocabulary, index, config, queries: list[Clip], repeat: int) -> tuple[np.ndarray, np.ndarray]:
+    """us per top-10 query (words + :func:`ranked_counts`), wall clock and thread CPU, in a loop of its own.
+
+    What ``motionwords query`` does for each file, query after query; the per-part loop above
+    interleaves every clip's full ranking, whose pass over every posting leaves the caches cold.
+    """
+    wall, cpu = [], []
+    clock, thread = time.perf_counter_ns, time.thread_time_ns
+    for _ in range(repeat):
+        for q, clip in enumerate(queries):
+            t0, c0 = clock(), thread()
+            ranked_counts(index, word_counts(vocabulary, clip.features, config), 10, q)
+            wall.append((clock() - t0) / 1e3)
+            cpu.append((thread() - c0) / 1e3)
+    return np.array(wall), np.array(cpu)
 
 
 def _dtw_us(clips: list[Clip], queries: list[Clip]) -> tuple[np.ndarray, np.ndarray] | None:
@@ -254,9 +288,12 @@ def _main(args: argparse.Namespace) -> int:
         stats = {k: (float(np.median(v)), float(np.percentile(v, 99))) for k, v in times.items()}
         total = np.median(times["words"] + times["score_all"])
         cpu_total = float(np.median(times["cpu_words"] + times["cpu_score_all"]))
+        top10_wall, top10_cpu = _time_top10(vocabulary, index, config, queries, args.repeat)
+        top10, top10_p99, cpu_top10 = (float(np.median(top10_wall)), float(np.percentile(top10_wall, 99)),
+                                       float(np.median(top10_cpu)))
         postings = index.docs_.shape[0]
         rows.append((scale, len(library), n_frames, index.n_docs_, postings, stats, float(total),
-                     _index_bytes(index) / len(library) * 1000 / 1e6, fit_s, cpu_total))
+                     _index_bytes(index) / len(library) * 1000 / 1e6, fit_s, cpu_total, (top10, top10_p99, cpu_top10)))
         print(f"{scale:3d}x: {len(library):,} clips, {n_frames:,} frames, {index.n_docs_:,} docs, "
               f"{postings:,} postings, {int(index.stop_.sum())} stop words; fit {fit_s:.1f} s (RSS +{rss:.0f} MB, "
               f"{machine.rss_mb():.0f} MB in all); query p50 "
@@ -275,6 +312,7 @@ def _main(args: argparse.Namespace) -> int:
         del index, library
 
     base_total, base_scoring, base_cpu = rows[0][6], rows[0][5]["score_all"][0], rows[0][9]
+    base_top10, _, base_cpu_top10 = rows[0][10]
     how = "index.rank" if rows and hasattr(MotionIndex, "rank") else "hits_from_scores"
     print(f"\nscoring = score_counts + {how} (every clip ranked, or the top 10); the Hit column builds a Hit per "
           "clip (hits_from_scores)")
@@ -284,13 +322,21 @@ def _main(args: argparse.Namespace) -> int:
           "words + scoring (all) p50 us, wall (thread CPU) | x the 1x time: words + scoring wall (CPU); scoring alone "
           "| index MB per 1,000 clips |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for scale, n_clips, n_frames, n_docs, postings, s, total, mb, _, cpu_total in rows:
+    for scale, n_clips, n_frames, n_docs, postings, s, total, mb, _, cpu_total, _ in rows:
         print(f"| {scale}x | {n_clips:,} | {n_frames:,} | {n_docs:,} | {postings:,} | "
               f"{s['words'][0]:.0f} / {s['words'][1]:.0f} | {s['score_all'][0]:.0f} / {s['score_all'][1]:.0f} | "
               f"{s['score_top10'][0]:.0f} / {s['score_top10'][1]:.0f} | {s['hits_all'][0]:.0f} | "
               f"{total:.0f} ({cpu_total:.0f}) | "
               f"{total / base_total:.2f} ({cpu_total / base_cpu:.2f}); {s['score_all'][0] / base_scoring:.2f} | "
               f"{mb:.2f} |")
+    print("\nquery with the top 10 (what `motionwords query` and a live ranking ask; rank_counts where present),"
+          " words + scoring timed together in a loop of their own:")
+    print("| library | words + top-10 scoring p50 / p99 us, wall (thread CPU p50) | x the 1x time: wall (CPU) |")
+    print("|---|---|---|")
+    for row in rows:
+        top10, top10_p99, cpu_top10 = row[10]
+        print(f"| {row[0]}x | {top10:.0f} / {top10_p99:.0f} ({cpu_top10:.0f}) | "
+              f"{top10 / base_top10:.2f} ({cpu_top10 / base_cpu_top10:.2f}) |")
     print("targets: 1x words + scoring median <= 45 us; 64x <= 4x the 1x time")
     if args.dtw_queries:
         got = _dtw_us(base, queries[: args.dtw_queries])

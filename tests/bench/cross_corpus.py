@@ -32,10 +32,11 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, is_dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +53,7 @@ from motionwords.daemon.engine.dtw import dtw_matrix  # noqa: E402
 from motionwords.daemon.engine.index import MotionIndex  # noqa: E402
 from motionwords.daemon.engine.order import OrderReranker, RerankParams, make_reranker  # noqa: E402
 from motionwords.daemon.engine.rerank import DtwReranker  # noqa: E402
+from motionwords.daemon.engine.root_smoothing import smooth_frames, smooth_root_motion  # noqa: E402
 from motionwords.daemon.engine.vocabularies import Block, VocabularySet, fit_vocabulary_set  # noqa: E402
 from motionwords.daemon.engine.vocabulary import Vocabulary  # noqa: E402
 
@@ -151,6 +153,11 @@ GRID: tuple[Setting, ...] = (
     _s("root_words=64", "root_words", root_words=64),
     _s("sublinear+lw400", "candidates", doc_tf="sublinear", limb_words=400),
     _s("scaling=raw", "scaling", scaling="raw"),
+    _s("root_smooth=.25", "root_smooth_s", root_smooth_s=0.25),
+    _s("root_smooth=.5", "root_smooth_s", root_smooth_s=0.5),
+    _s("root_smooth=.8", "root_smooth_s", root_smooth_s=0.8),
+    _s("root_smooth=1", "root_smooth_s", root_smooth_s=1.0),
+    _s("smooth.5+order", "rerank", root_smooth_s=0.5, order={"method": "order"}),
     _s("zhang-2008", "vocabularies", limb_words=0, root_words=0, soft_words=1, scaling="raw", root_weight=0.01),
     Setting("dtw", "reference", dtw_only=True),
     Setting("dtw-limbs", "reference", rerank=(("columns", LIMBS),), dtw_only=True),
@@ -173,6 +180,17 @@ _VOCABULARIES: dict[tuple, Vocabulary] = {}
 _WORDS: dict[tuple, list[tuple[np.ndarray, np.ndarray | None]]] = {}
 
 
+def smoothed(clip: ClipData, n_frames: int) -> ClipData:
+    """``clip`` with its root-motion columns averaged over ``n_frames`` (itself when 1), as a build does."""
+    if n_frames == 1:
+        return clip
+    if is_dataclass(clip):
+        return replace(clip, features=smooth_root_motion(clip.features, n_frames))
+    out = copy.copy(clip)  # a generated clip (quality_sides.py): features and label only
+    out.features = smooth_root_motion(clip.features, n_frames)
+    return out
+
+
 def fit_vocabularies(clips: list[ClipData], config: BuildConfig) -> VocabularySet:
     """``build.fit_library``'s vocabulary set, each block's k-means fitted once per process."""
     return _fit_vocabularies(clips, config)[0]
@@ -184,7 +202,7 @@ def _fit_vocabularies(clips: list[ClipData], config: BuildConfig) -> tuple[Vocab
     vocabularies, keys = [], []
     for block, k, w in zip(blocks, n_words, weights):
         key = (tuple(c.id for c in clips), block.columns, k, tuple(np.asarray(w).tolist()), config.scaling,
-               config.seed, config.max_fit_frames)
+               config.seed, config.max_fit_frames, config.root_smooth_s)
         if key not in _VOCABULARIES:
             if frames is None:
                 frames = np.concatenate([c.features for c in clips])
@@ -201,6 +219,9 @@ class Model:
 
     def __init__(self, clips: list[ClipData], config: BuildConfig, tf: str | None = None) -> None:
         self.config = config
+        # Clips come with per-frame root motion (BuildConfig() features); build.root_smooth_s here.
+        self.smooth_frames = smooth_frames(config.root_smooth_s, config.rate_hz)
+        clips = [smoothed(c, self.smooth_frames) for c in clips]
         self.vocabulary, keys = _fit_vocabularies(clips, config)
         documents = make_documents([c.n_frames for c in clips], config.rate_hz, config.segment_window_s,
                                    config.segment_hop_s)
@@ -229,7 +250,7 @@ class Model:
         """Each library clip's best document cosine, float64 (n_clips,); ``counts``: the
         features' word histogram when known (``self.counts[i]`` for library clip ``i``)."""
         if counts is None:
-            counts = word_counts(self.vocabulary, features, self.config)
+            counts = word_counts(self.vocabulary, smooth_root_motion(features, self.smooth_frames), self.config)
         q = unit(counts * self.idf)
         return np.maximum.reduceat((self.documents @ q)[self._order], self._bounds)
 

@@ -15,11 +15,16 @@ ZeroMQ, results read by the monitor client).
 
 ``--set rerank.method='"order"' --set rerank.live=true`` also writes the order re-ranker's
 file beside each index (``engine/order_store.py``), and the live window re-orders each hop's
-candidates by it (``engine/order_live.py``).
+candidates by it (``engine/order_live.py``); ``rerank.live_events`` says whether the events
+follow the re-ordered ranking or the cosine's. ``--live-modes off,cosine,reranked`` (in
+process, ``rerank.method = "order"``) streams every style's index once per mode, in the same
+run: ``off`` without the re-ranker, ``cosine`` / ``reranked`` re-ordered with the events
+following that order, and prints one ALL line per mode with its speed.
 
 Usage::
 
     python tests/bench/live_holdout.py [--mode inprocess|daemon] [--styles a,b] [--set key=value ...]
+        [--live-modes off,cosine,reranked]
 """
 
 from __future__ import annotations
@@ -112,10 +117,13 @@ def build_holdout_index(clips, style: str, config, out: Path) -> list:
     return [c for c in clips if c.meta.get("style") == style and c.label in known]
 
 
-def run_inprocess(index: Path, sources, labels, config, tally: Tally, order: bool = True) -> None:
+def run_inprocess(index: Path, sources, labels, config, tally: Tally, order: bool = True,
+                  live_events: str | None = None) -> None:
     engine = Engine.load(index)
     if not order:  # the same index without its order re-ranker (order.npz)
         engine = replace(engine, order=None)
+    if live_events is not None:
+        config = replace(config, rerank=replace(config.rerank, live_events=live_events))
     for source in sources:
         t0 = time.perf_counter()
         ranks, events = tagger.stream_in_process(source, engine, config)
@@ -182,6 +190,33 @@ def run_daemon(index: Path, sources, labels, config_args: list[str], work: Path,
         proc.wait(10)
 
 
+#: ``--live-modes``: no re-ranker; re-ordered rankings with the events following the cosine or the new order.
+LIVE_MODES = ("off", "cosine", "reranked")
+
+
+def run_modes(clips, styles: list[str], config, modes: list[str]) -> None:
+    """Every style's index built once and streamed in process once per mode; one ALL line per mode."""
+    live = replace(config, rerank=replace(config.rerank, live=True))
+    totals = {m: Tally() for m in modes}
+    print(f"{'style / mode':<14} {'win acc':>8} {'ev prec':>8} {'ev rec':>8} {'time':>6} {'clips':>6}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for style in styles:
+            work = Path(tmp) / style
+            held = build_holdout_index(clips, style, config, work / "index")
+            sources = load_sources([c.file for c in held])
+            labels = {s.stream: c.label for s, c in zip(sources, held)}
+            for mode in modes:
+                one = Tally()
+                run_inprocess(work / "index", sources, labels, live, one, order=mode != "off",
+                              live_events=None if mode == "off" else mode)
+                _print_row(f"{style[:8]} {mode[:5]}", one)
+                totals[mode].merge(one)
+    for mode, total in totals.items():
+        _print_row(f"ALL {mode}", total, extra=True)
+        print(f"  {mode}: motion {total.duration_s:.1f} s in {total.wall_s:.1f} s wall "
+              f"({total.duration_s / total.wall_s:.1f}x real time)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", default=str(DATA))
@@ -190,6 +225,9 @@ def main() -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--compare-order", action="store_true", help="inprocess, with rerank.method "
                         "\"order\": also stream every style without the re-ranker (same indexes), 2nd line")
+    parser.add_argument("--live-modes", default="", help="inprocess, rerank.method \"order\": comma-separated "
+                        "off (no re-ranker), cosine, reranked (re-ordered rankings, events following that order); "
+                        "one ALL line each, same indexes")
     args = parser.parse_args()
     data = Path(args.data)
     if not data.is_dir():
@@ -198,6 +236,13 @@ def main() -> None:
     labels_csv = read_labels(data / "labels.csv")
     clips, failures = load_clips(sorted(data.glob("*.bvh")), config.build, labels=labels_csv, progress=None)
     styles = args.styles.split(",") if args.styles else sorted({c.meta["style"] for c in clips})
+    modes = [m for m in args.live_modes.split(",") if m]
+    if modes:
+        if args.mode != "inprocess" or config.rerank.method != "order" or not set(modes) <= set(LIVE_MODES):
+            raise SystemExit(f"--live-modes needs --mode inprocess, rerank.method \"order\" and modes of "
+                             f"{', '.join(LIVE_MODES)}")
+        run_modes(clips, styles, config, modes)
+        return
     total, plain = Tally(), Tally()
     compare = args.compare_order and args.mode == "inprocess" and config.rerank.method == "order"
     print(f"{'style':<14} {'win acc':>8} {'ev prec':>8} {'ev rec':>8} {'time':>6} {'clips':>6}")

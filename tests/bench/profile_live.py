@@ -20,6 +20,7 @@ taken. Usage::
 
     python tests/bench/profile_live.py [--streams 16,64] [--seconds 5] [--mode cprofile,sample]
     python tests/bench/profile_live.py --quick        # 16 and 64 streams, 3 s, cProfile only
+    python tests/bench/profile_live.py --quick --streams 16 --flat-out   # bench_ingest's sustained run
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ import bench_ingest  # noqa: E402
 import machine  # noqa: E402
 
 from motionwords.clients.schedule import load_sources  # noqa: E402
+from motionwords.protocol import wire  # noqa: E402
 
 
 def _sources(library: Path) -> list:
@@ -55,21 +57,34 @@ def _sources(library: Path) -> list:
 
 # --------------------------------------------------------------------------- driver (child)
 
-def drive(library: Path, n_streams: int, seconds: float, ports: list[int]) -> None:
-    """Child process: pace n_streams x 120 Hz at the daemon on ``ports``; print one JSON line."""
+def drive(library: Path, n_streams: int, seconds: float, ports: list[int], flat_out: bool = False) -> None:
+    """Child process: pace n_streams x 120 Hz at the daemon on ``ports``; print one JSON line.
+
+    ``flat_out``: instead, send bench_ingest's throughput frames (n_streams streams, frame i of
+    every stream together) as fast as the daemon takes them, as its sustained-rate run does.
+    """
     bench_daemon.PORTS.update(frames=ports[0], results=ports[1], control=ports[2])
-    frames = bench_ingest.frames_of(_sources(library), n_streams, int(seconds * 120) + 1, f"prof{n_streams}-")
     ctx = zmq.Context()
+    if flat_out:
+        n_frames = int(seconds * 120 * 8)
+        encoded = [[wire.encode(f) for f in s]
+                   for s in bench_ingest.frames_of(_sources(library), n_streams, n_frames, "tp-")]
+        fps, drops, _ = bench_daemon.throughput_run(ctx, encoded, seconds, os.getppid())
+        ctx.term()
+        print(json.dumps({"flat_out": True, "fps": fps, "drops": drops}), flush=True)
+        return
+    frames = bench_ingest.frames_of(_sources(library), n_streams, int(seconds * 120) + 1, f"prof{n_streams}-")
     r = bench_ingest.latency_run(ctx, frames, seconds, pid=os.getpid())
     ctx.term()
     print(json.dumps({k: r[k] for k in ("ranks", "daemon", "e2e", "sent", "processed", "drops", "catch_up_s")}),
           flush=True)
 
 
-def _run_driver(library: Path, n_streams: int, seconds: float) -> dict:
+def _run_driver(library: Path, n_streams: int, seconds: float, flat_out: bool = False) -> dict:
     ports = [bench_daemon.PORTS[k] for k in ("frames", "results", "control")]
     out = subprocess.run([sys.executable, __file__, "--drive", str(library), str(n_streams), str(seconds),
-                          *map(str, ports)], capture_output=True, text=True, timeout=seconds + 200)
+                          *map(str, ports), *(["--flat-out"] if flat_out else [])],
+                         capture_output=True, text=True, timeout=seconds + 200)
     if out.returncode != 0:
         raise SystemExit(f"driver failed: {out.stderr.strip().splitlines()[-1:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -85,7 +100,8 @@ def _config_overrides(max_streams: int) -> dict:
 
 # --------------------------------------------------------------------------- cProfile (in process)
 
-def cprofile_run(index: Path, library: Path, n_streams: int, seconds: float) -> tuple[dict, pstats.Stats, int]:
+def cprofile_run(index: Path, library: Path, n_streams: int, seconds: float,
+                 flat_out: bool = False) -> tuple[dict, pstats.Stats, int]:
     """The daemon's Service in a thread of this process under cProfile; the driver a child."""
     from motionwords.daemon.config import load_config
     from motionwords.daemon.service import Service
@@ -108,7 +124,7 @@ def cprofile_run(index: Path, library: Path, n_streams: int, seconds: float) -> 
     thread.start()
     ready.wait(60)
     try:
-        result = _run_driver(library, n_streams, seconds)
+        result = _run_driver(library, n_streams, seconds, flat_out)
     finally:
         service.request_stop()
         thread.join(30)
@@ -148,7 +164,7 @@ def print_cprofile(stats: pstats.Stats, units: int, top: int, unit: str = "frame
 # --------------------------------------------------------------------------- sampling (py-spy)
 
 def sample_run(index: Path, library: Path, n_streams: int, seconds: float, py_spy: str, rate: int,
-               work: Path) -> tuple[dict, list[tuple[list[str], int]], int] | None:
+               work: Path, flat_out: bool = False) -> tuple[dict, list[tuple[list[str], int]], int] | None:
     ports = bench_daemon.free_ports(4)
     bench_daemon.PORTS.update(frames=ports[0], results=ports[1], control=ports[2])
     proc = bench_ingest.start_daemon(index, ports[3], max_streams=4 * n_streams + 16)
@@ -161,7 +177,7 @@ def sample_run(index: Path, library: Path, n_streams: int, seconds: float, py_sp
         spy = subprocess.Popen([py_spy, "record", "--pid", str(proc.pid), "--rate", str(rate), "--format", "raw",
                                 "--output", str(raw), "--idle", "--nonblocking"],
                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        result = _run_driver(library, n_streams, seconds)
+        result = _run_driver(library, n_streams, seconds, flat_out)
         frames = bench_daemon.status(ctx)["frames_in"] - before
         spy.send_signal(signal.SIGINT)
         _, err = spy.communicate(timeout=60)
@@ -220,6 +236,10 @@ def _short_spy(name: str) -> str:
 # --------------------------------------------------------------------------- main
 
 def _print_result(n_streams: int, r: dict, frames: int) -> None:
+    if r.get("flat_out"):
+        print(f"  {frames:,} frames taken flat out, {r['fps']:,.0f} frames/s under the profiler, drops "
+              f"{r['drops'] or 'none'}")
+        return
     d, e = r["daemon"], r["e2e"]
     print(f"  {frames:,} frames taken, {r['ranks']} ranks received; daemon latency p50/p99/max "
           f"{d[0]:.2f}/{d[1]:.2f}/{d[2]:.2f} ms, end to end {e[0]:.2f}/{e[1]:.2f}/{e[2]:.2f} ms; "
@@ -237,10 +257,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rate", type=int, default=400, help="py-spy samples per second")
     parser.add_argument("--py-spy", default=shutil.which("py-spy") or "", help="py-spy executable")
     parser.add_argument("--quick", action="store_true", help="3 s runs, cProfile only")
+    parser.add_argument("--flat-out", action="store_true",
+                        help="send as fast as taken (bench_ingest's sustained run), not paced")
     parser.add_argument("--drive", nargs=6, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.drive:
-        drive(Path(args.drive[0]), int(args.drive[1]), float(args.drive[2]), [int(p) for p in args.drive[3:]])
+        drive(Path(args.drive[0]), int(args.drive[1]), float(args.drive[2]), [int(p) for p in args.drive[3:]],
+              args.flat_out)
         return 0
     if args.quick:
         args.seconds, args.mode = 3.0, "cprofile"
@@ -252,18 +275,21 @@ def main(argv: list[str] | None = None) -> int:
         library = bench_daemon.library_dir(args, work)
         for n_streams in (int(c) for c in args.streams.split(",")):
             if "cprofile" in modes:
-                print(f"\n== cProfile, daemon in process, {n_streams} streams x 120 Hz for {args.seconds:g} s "
+                pace = "flat out (as fast as taken)" if args.flat_out else "x 120 Hz"
+                print(f"\n== cProfile, daemon in process, {n_streams} streams {pace} for {args.seconds:g} s "
                       f"({machine.load_note()})")
-                result, stats, frames = cprofile_run(index, library, n_streams, args.seconds)
+                result, stats, frames = cprofile_run(index, library, n_streams, args.seconds, args.flat_out)
                 _print_result(n_streams, result, frames)
                 print_cprofile(stats, frames, args.top)
             if "sample" in modes:
-                print(f"\n== py-spy sampling, `motionwords serve` child, {n_streams} streams x 120 Hz for "
+                pace = "flat out (as fast as taken)" if args.flat_out else "x 120 Hz"
+                print(f"\n== py-spy sampling, `motionwords serve` child, {n_streams} streams {pace} for "
                       f"{args.seconds:g} s ({machine.load_note()})")
                 if not args.py_spy:
                     print("  py-spy not found (pip install py-spy, or --py-spy PATH): skipped")
                     continue
-                got = sample_run(index, library, n_streams, args.seconds, args.py_spy, args.rate, work)
+                got = sample_run(index, library, n_streams, args.seconds, args.py_spy, args.rate, work,
+                                 args.flat_out)
                 if got is not None:
                     result, stacks, frames = got
                     _print_result(n_streams, result, frames)

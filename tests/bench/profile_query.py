@@ -5,7 +5,8 @@ fitted once on the 1x library, the index fitted at each scale with ``build.fit_l
 calls). One query is what ``motionwords eval`` and ``motionwords query`` do for a clip:
 ``build.word_counts`` (the three vocabularies' soft words) -> ``index.score_counts`` ->
 ``index.rank(scores, top_k, own clip)`` (``hits_from_scores`` on a tree without ``rank``), here
-with ``--top-k`` None (every clip ranked, eval's way) unless given.
+with ``--top-k`` None (every clip ranked, eval's way) unless given; with a ``--top-k`` the ranking is
+``index.rank_counts(counts, top_k, own clip)`` (the pruned exact top-K) where the tree has it.
 
 For each scale in ``--scales`` it prints the median time of the two halves, then:
 
@@ -42,12 +43,19 @@ from motionwords.daemon.build import word_counts  # noqa: E402
 from motionwords.daemon.config import load_config  # noqa: E402
 
 
+def _rank(index, counts, top_k, exclude):
+    """Every clip ranked (``top_k`` None): dense; a ``top_k``: ``rank_counts`` (pruned) where the tree has it."""
+    if top_k is None:
+        return bqs.ranked(index, index.score_counts(counts), None, exclude)
+    return bqs.ranked_counts(index, counts, top_k, exclude)
+
+
 def _query_loop(vocabulary, index, config, queries, top_k, repeat: int) -> int:
     n = 0
     for _ in range(repeat):
         for q, clip in enumerate(queries):
             counts = word_counts(vocabulary, clip.features, config)
-            bqs.ranked(index, index.score_counts(counts), top_k, q)
+            _rank(index, counts, top_k, q)
             n += 1
     return n
 
@@ -58,7 +66,7 @@ def _halves(vocabulary, index, config, queries, top_k) -> tuple[float, float]:
         t0 = time.perf_counter_ns()
         counts = word_counts(vocabulary, clip.features, config)
         t1 = time.perf_counter_ns()
-        bqs.ranked(index, index.score_counts(counts), top_k, q)
+        _rank(index, counts, top_k, q)
         t2 = time.perf_counter_ns()
         words.append((t1 - t0) / 1e3)
         scoring.append((t2 - t1) / 1e3)

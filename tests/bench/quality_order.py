@@ -49,7 +49,7 @@ MIN_CLIPS_PER_LABEL = 3
 REPS: dict[str, tuple[str, dict]] = {
     "dtw15-limbs": ("dtw", {"columns": "limbs"}),
     "dtw15-all": ("dtw", {"columns": "all"}),
-    "o5-d8": ("order", {}),
+    "o5-d8": ("order", {"dims": 8}),
     "o5-d4": ("order", {"dims": 4}),
     "o5-d16": ("order", {"dims": 16}),
     "o5-d0": ("order", {"dims": 0}),
@@ -63,9 +63,11 @@ REPS: dict[str, tuple[str, dict]] = {
     "o5-d0-b.2": ("order", {"dims": 0, "band": 0.2}),
     "o5-d0-all": ("order", {"dims": 0, "columns": "all"}),
 }
-CANDIDATES = (10, 20, 30)
+CANDIDATES = (10, 15, 20, 30, 40)
 FUSIONS = ("rank", "minmax")
-ALPHAS = (0.3, 0.5, 0.7)
+ALPHAS = (0.3, 0.4, 0.5, 0.6, 0.7)
+#: The shipped configuration (``RerankParams`` defaults): every pick is also compared with it.
+SHIPPED = "o5-d0/k20/minmax0.5"
 
 
 def config_name(rep: str, k: int, fusion: str, alpha: float) -> str:
@@ -170,8 +172,16 @@ def protocols(res: dict, seeds: list[int], kind: str, family: list[str]) -> list
         gains.append(objective(b1[pick], seeds, "bandai1", kind, outside)
                      - objective(b1["vsm"], seeds, "bandai1", kind, outside))
     top = ", ".join(f"{k} x{v}" for k, v in sorted(choices.items(), key=lambda kv: -kv[1])[:3])
-    return [f"  {kind:<4} b1->cmu {pick_b1:<28} {d_cmu:+.3f} | cmu->b1 {pick_cmu:<28} {d_b1:+.3f} | "
-            f"LOSO {np.mean(gains):+.3f} ({top})"]
+    lines = [f"  {kind:<4} b1->cmu {pick_b1:<28} {d_cmu:+.3f} | cmu->b1 {pick_cmu:<28} {d_b1:+.3f} | "
+             f"LOSO {np.mean(gains):+.3f} ({top})"]
+    if SHIPPED in b1:  # the shipped setting on the same targets: a pick only beats it by gaining there
+        s_cmu = objective(cmu[SHIPPED], seeds, "cmu-cc", kind) - objective(cmu["vsm"], seeds, "cmu-cc", kind)
+        s_b1 = objective(b1[SHIPPED], seeds, "bandai1", kind) - objective(b1["vsm"], seeds, "bandai1", kind)
+        s_loso = np.mean([objective(b1[SHIPPED], seeds, "bandai1", kind, styles == st)
+                          - objective(b1["vsm"], seeds, "bandai1", kind, styles == st) for st in sorted(set(styles))])
+        lines.append(f"  {kind:<4} shipped {SHIPPED:<28} {s_cmu:+.3f} |         {SHIPPED:<28} {s_b1:+.3f} | "
+                     f"LOSO {s_loso:+.3f}")
+    return lines
 
 
 def time_configs(names: list[str], clips, seed: int) -> None:
@@ -238,6 +248,41 @@ def live_cost(clips, params: RerankParams, window_frames: int = 75, hop_frames: 
           f"{np.median(p_):.1f} us, p99 {np.percentile(p_, 99):.1f} us")
 
 
+def check_numpy(dataset: str, clips, seed: int = 0) -> None:
+    """The numpy DTW (``order_dtw.banded_dtw``) against dtaidistance's C on every query's real
+    candidates (the cosine's top ``n_candidates``, leave-one-out): largest relative cost
+    difference, and queries whose re-ranked order differs, for the shipped settings."""
+    params = RerankParams()
+    model = Model(clips, load_config(None, {"build.seed": seed}).build, "linear")
+    reranker = OrderReranker(params, BuildConfig().rate_hz).fit([c.features for c in clips])
+    fast = dtw._fast_module
+    if fast() is None:
+        raise SystemExit("--check-numpy needs dtaidistance (the dtw extra) as the reference")
+    worst, n_differ, t_c, t_np = 0.0, 0, [], []
+    for q, clip in enumerate(clips):
+        scores = model.clip_scores(clip.features)
+        allowed = np.ones(len(clips), dtype=bool)
+        allowed[q] = False
+        top = ranking(scores, allowed)[: params.n_candidates]
+        query = reranker.prepare(clip.features)
+        t0 = time.perf_counter_ns()
+        c_cost = reranker.costs(query, top)
+        t1 = time.perf_counter_ns()
+        dtw._fast_module = lambda: None  # type: ignore[assignment]
+        try:
+            np_cost = reranker.costs(query, top)
+        finally:
+            dtw._fast_module = fast  # type: ignore[assignment]
+        t_c.append(t1 - t0)
+        t_np.append(time.perf_counter_ns() - t1)
+        worst = max(worst, float(np.max(np.abs(np_cost - c_cost) / np.maximum(c_cost, 1e-300))))
+        n_differ += not np.array_equal(fuse(scores[top], c_cost, params.fusion, params.alpha),
+                                       fuse(scores[top], np_cost, params.fusion, params.alpha))
+    print(f"  {dataset}: {len(clips)} queries, top {params.n_candidates}: largest relative cost difference "
+          f"numpy / C {worst:.1e}; re-ranked orders that differ: {n_differ}; costs median C "
+          f"{np.median(t_c) / 1e3:.0f} us, numpy {np.median(t_np) / 1e3:.0f} us")
+
+
 def holdout(names: list[str], clips, seed: int) -> dict[str, tuple[float, float]]:
     """Real cross-style hold-out of bandai1 (engine and re-rankers fitted without the style): MAP, P@10
     of each configuration ('vsm' for none), mean over styles; one engine fit per style."""
@@ -282,6 +327,8 @@ def main() -> None:
     parser.add_argument("--holdout", default="", help="configurations for the real bandai1 style hold-out ('vsm' too)")
     parser.add_argument("--live-cost", default="", metavar="DIMS", help="live re-rank cost per hop for these "
                         "dims (comma-separated, e.g. 0,8), 5 Hz, bandai1")
+    parser.add_argument("--check-numpy", action="store_true", help="the numpy DTW against dtaidistance's C on "
+                        "every query's candidates of both dev sets (costs and re-ranked orders)")
     args = parser.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
     reps = [r for r in args.reps.split(",") if r]
@@ -337,6 +384,10 @@ def main() -> None:
     if args.time:
         print("\nquery time on bandai1, best of 3 per query (machine shared: compare within this run)")
         time_configs([n for n in args.time.split(",") if n], data["bandai1"], seeds[0])
+    if args.check_numpy:
+        print("\nnumpy DTW against C (shipped settings, seed 0):")
+        for ds, clips in data.items():
+            check_numpy(ds, clips)
     for dims in [int(d) for d in args.live_cost.split(",") if d]:
         print(f"live cost, dims {dims}:")
         live_cost(data["bandai1"], RerankParams(method="order", dims=dims))

@@ -85,8 +85,10 @@ def test_style_holdout_from_the_command_line(subset, config, tmp_path, capsys):
 def test_root_motion_tells_walking_left_from_the_rest(subset, config):
     # walk-left shares its poses with walking; only the root's sideways motion sets it apart.
     on = run_eval(subset, config=config, stream=None, progress=None)["vsm"]
-    off = run_eval(subset, config=dataclasses.replace(config, root_weight=0.01), stream=None,
+    # Off: the root columns all but switched off in the words and no root vocabulary (which
+    # sees the root columns whatever their weight).
+    off = run_eval(subset, config=dataclasses.replace(config, root_weight=0.01, root_words=0), stream=None,
                    progress=None)["vsm"]
-    # Measured: walk-left AP 0.95 with, 0.81 without; MAP 0.91 against 0.83.
+    # Measured (root_smooth_s 0.5): walk-left AP 0.96 with, 0.82 without; MAP 0.97 against 0.86.
     assert on["per_category_ap"]["walk-left"] > off["per_category_ap"]["walk-left"] + 0.1
     assert on["map"] > off["map"]

@@ -16,7 +16,7 @@ import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
 SUITE = ["bench_ingest.py", "bench_query_scaling.py", "bench_daemon.py", "bench_capacity.py",
-         "profile_live.py", "profile_query.py", "machine.py"]
+         "profile_live.py", "profile_query.py", "bench_osc.py", "machine.py"]
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -34,13 +34,17 @@ ENGINE = [
     "index_postings",
     "index_manifest",
     "index_ranking",
+    "index_scoring",
+    "index_topk",
     "order",
+    "order_dtw",
     "order_live",
     "order_store",
+    "root_smoothing",
 ]
 PROTOCOL = ["errors", "messages", "wire", "osc", "bvh", "kinematics", "rigs", "limits", "vmc", "safe_files", "fields",
             "endpoints", "names", "bvh_hierarchy", "control_messages", "wire_maps", "osc_codec", "vmc_humanoid",
-            "bvh_frames", "frame_message"]
+            "bvh_frames", "frame_message", "osc_layout", "wire_results"]
 
 # `threading` itself is not listed: the stdlib's logging imports it.
 NO_SOCKETS = ["zmq", "socket", "multiprocessing", "concurrent.futures", "sklearn", "motionwords.daemon.service"]

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from motionwords.daemon.engine import index as index_module
+from motionwords.daemon.engine import index_scoring
 from motionwords.daemon.engine.documents import make_documents
 from motionwords.daemon.engine.index import Hit, MotionIndex, Ranking
 
@@ -64,7 +64,7 @@ def test_word_by_word_scoring_gives_the_bincount_bits(monkeypatch, seed: int) ->
     rng = np.random.default_rng(seed)
     queries = [rng.random(25) * (rng.random(25) < 0.6) for _ in range(5)]
     gathered = [index.score_counts(q) for q in queries]
-    monkeypatch.setattr(index_module, "_LOOP_ABOVE_POSTINGS", 0)
+    monkeypatch.setattr(index_scoring, "LOOP_ABOVE_POSTINGS", 0)
     for q, expected in zip(queries, gathered):
         np.testing.assert_array_equal(index.score_counts(q), expected)
 

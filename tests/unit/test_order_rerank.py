@@ -8,7 +8,8 @@ import pytest
 from motionwords.daemon.config import load_config
 from motionwords.daemon.engine import dtw
 from motionwords.daemon.engine.dtw import dtw_distance
-from motionwords.daemon.engine.order import OrderReranker, RerankParams, batch_dtw, make_reranker
+from motionwords.daemon.engine.order import OrderReranker, RerankParams, make_reranker
+from motionwords.daemon.engine.order_dtw import batch_dtw
 from motionwords.daemon.engine.order_live import LiveOrder
 from motionwords.protocol.errors import ConfigError
 

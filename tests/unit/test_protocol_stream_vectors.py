@@ -15,8 +15,6 @@ from pathlib import Path
 
 import pytest
 
-from motionwords.clients import synth
-from motionwords.daemon.build import build_index
 from motionwords.daemon.config import load_config
 from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.stream_table import StreamTable
@@ -28,15 +26,8 @@ VECTORS = json.loads((Path(__file__).resolve().parent.parent / "vectors" / "stre
 
 
 @pytest.fixture(scope="module")
-def engine(tmp_path_factory):
-    lib = tmp_path_factory.mktemp("lib")
-    synth.write_library(lib, [synth.ClipSpec(a, duration_s=3.0, seed=i)
-                              for i, a in enumerate(("walk", "wave", "squat"))])
-    out = tmp_path_factory.mktemp("idx") / "index"
-    config = load_config(None, {"build.n_words": 32, "build.n_jobs": 1,
-                                "build.cache_dir": str(tmp_path_factory.mktemp("cache"))})
-    build_index([lib], out, config.build, labels_csv=lib / "labels.csv", progress=None)
-    return Engine.load(out)
+def engine(synth_index):
+    return Engine.load(synth_index)
 
 
 def frame_of(j: dict) -> Frame:

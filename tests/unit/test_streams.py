@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from motionwords.clients import synth
-from motionwords.daemon.build import build_index
 from motionwords.daemon.config import load_config
 from motionwords.daemon.loaded_index import Engine
 from motionwords.daemon.stream_table import StreamTable
@@ -21,15 +20,8 @@ from motionwords.protocol.messages import Frame
 
 
 @pytest.fixture(scope="module")
-def small_index(tmp_path_factory):
-    lib = tmp_path_factory.mktemp("lib")
-    specs = [synth.ClipSpec(a, duration_s=3.0, seed=i) for i, a in enumerate(("walk", "wave", "squat"))]
-    synth.write_library(lib, specs)
-    out = tmp_path_factory.mktemp("idx") / "index"
-    config = load_config(None, {"build.n_words": 32, "build.n_jobs": 1,
-                                "build.cache_dir": str(tmp_path_factory.mktemp("cache"))})
-    build_index([lib], out, config.build, labels_csv=lib / "labels.csv", progress=None)
-    return out
+def small_index(synth_index):
+    return synth_index
 
 
 @pytest.fixture(scope="module")
