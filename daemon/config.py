@@ -152,7 +152,14 @@ def build_config_from_index(settings: Any) -> BuildConfig:
     if not isinstance(settings, dict):
         raise ConfigError(f"must be a table, got {type(settings).__name__}", key="build")
     build = settings["build"] if isinstance(settings.get("build"), dict) else settings
-    return _build(BuildConfig, build, "build")
+    # A key the index does not record was not there when it was built: it was built the way
+    # the code then did, which is not necessarily today's default.
+    return _build(BuildConfig, {**BUILD_VALUES_BEFORE_THE_KEY, **build}, "build")
+
+
+#: ``[build]`` keys added after indexes were first written whose default has since changed,
+#: with the value an index that does not record them was built with.
+BUILD_VALUES_BEFORE_THE_KEY: dict[str, Any] = {"root_smooth_s": 0.0}
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:

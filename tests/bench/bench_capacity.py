@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_daemon  # noqa: E402
 import machine  # noqa: E402
 
-from motionwords.clients.control import NoAnswer, request  # noqa: E402
+from motionwords.clients.control import request  # noqa: E402
 from motionwords.clients.schedule import load_sources  # noqa: E402
 from motionwords.protocol import wire  # noqa: E402
 from motionwords.protocol.messages import Rank  # noqa: E402
@@ -43,22 +43,7 @@ P99_BUDGET_MS = 2.0
 
 
 def start_daemon(index: Path, max_streams: int) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "motionwords.daemon.cli", "serve", "--index", str(index),
-           "--set", f'zmq.frames="tcp://127.0.0.1:{PORTS["frames"]}"',
-           "--set", f'zmq.results="tcp://127.0.0.1:{PORTS["results"]}"',
-           "--set", f'zmq.control="tcp://127.0.0.1:{PORTS["control"]}"',
-           "--set", "osc.enabled=false", "--set", "osc.destinations=[]",
-           "--set", f"limits.max_streams={max_streams}", "--set", "streams.idle_timeout_s=2.0",
-           "--set", "service.log_level=\"WARNING\""]
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
-    for _ in range(300):
-        try:
-            if request(f"tcp://127.0.0.1:{PORTS['control']}", "ping", timeout_ms=200).ok:
-                return proc
-        except NoAnswer:
-            pass
-    proc.kill()
-    raise SystemExit("daemon did not start")
+    return machine.start_serve(index, PORTS, f"limits.max_streams={max_streams}", "streams.idle_timeout_s=2.0")
 
 
 def run(ctx: zmq.Context, frames: list[list[list[bytes]]], seconds: float, tag: str, pid: int) -> dict[str, float]:

@@ -38,10 +38,13 @@ import numpy as np
 import zmq
 
 from motionwords.clients import synth
-from motionwords.clients.control import NoAnswer, request
+from motionwords.clients.control import request
 from motionwords.clients.schedule import load_sources
 from motionwords.protocol import wire
 from motionwords.protocol.messages import Frame, Rank
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import machine  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -122,22 +125,7 @@ def encoded_frames(sources, n_streams: int, n_frames: int) -> list[list[list[byt
 
 
 def start_daemon(index: Path, work: Path, max_rate: float) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "motionwords.daemon.cli", "serve", "--index", str(index),
-           "--set", f'zmq.frames="tcp://127.0.0.1:{PORTS["frames"]}"',
-           "--set", f'zmq.results="tcp://127.0.0.1:{PORTS["results"]}"',
-           "--set", f'zmq.control="tcp://127.0.0.1:{PORTS["control"]}"',
-           "--set", "osc.enabled=false", "--set", "osc.destinations=[]",
-           "--set", f"streams.max_frame_rate_hz={max_rate}", "--set", "service.log_level=\"WARNING\""]
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
-    control = f"tcp://127.0.0.1:{PORTS['control']}"
-    for _ in range(300):
-        try:
-            if request(control, "ping", timeout_ms=200).ok:
-                return proc
-        except NoAnswer:
-            pass
-    proc.kill()
-    raise SystemExit("daemon did not start")
+    return machine.start_serve(index, PORTS, f"streams.max_frame_rate_hz={max_rate}")
 
 
 def latency_run(ctx, frames, seconds: float) -> list[float]:
@@ -232,9 +220,6 @@ def main() -> None:
     args = parser.parse_args()
     if args.quick:
         args.seconds = 3.0
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import machine
-
     print(machine.describe())
     PORTS.update(zip(("frames", "results", "control"), free_ports(3)))
     with tempfile.TemporaryDirectory() as tmp:

@@ -39,10 +39,10 @@ import numpy as np
 import zmq
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import machine  # noqa: E402
 from bench_daemon import PORTS, cpu_s, encoded_frames  # noqa: E402
 
 from motionwords.clients import synth  # noqa: E402
-from motionwords.clients.control import NoAnswer, request  # noqa: E402
 from motionwords.clients.schedule import load_sources  # noqa: E402
 from motionwords.protocol import wire  # noqa: E402
 from motionwords.protocol.bvh import write_bvh  # noqa: E402
@@ -74,22 +74,7 @@ def sources_120(work: Path):
 
 
 def start_daemon(index: Path, skeleton_topic: bool) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "motionwords.daemon.cli", "serve", "--index", str(index),
-           "--set", f'zmq.frames="tcp://127.0.0.1:{PORTS["frames"]}"',
-           "--set", f'zmq.results="tcp://127.0.0.1:{PORTS["results"]}"',
-           "--set", f'zmq.control="tcp://127.0.0.1:{PORTS["control"]}"',
-           "--set", "osc.enabled=false", "--set", "osc.destinations=[]",
-           "--set", f"service.skeleton_topic={'true' if skeleton_topic else 'false'}",
-           "--set", "service.log_level=\"WARNING\""]
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
-    for _ in range(300):
-        try:
-            if request(f"tcp://127.0.0.1:{PORTS['control']}", "ping", timeout_ms=200).ok:
-                return proc
-        except NoAnswer:
-            pass
-    proc.kill()
-    raise SystemExit("daemon did not start")
+    return machine.start_serve(index, PORTS, f"service.skeleton_topic={'true' if skeleton_topic else 'false'}")
 
 
 def stop(proc: subprocess.Popen) -> None:

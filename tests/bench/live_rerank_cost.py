@@ -34,7 +34,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import machine  # noqa: E402
 from bench_daemon import BANDAI, PORTS, encoded_frames, free_ports, latency_run  # noqa: E402
 
-from motionwords.clients.control import NoAnswer, request  # noqa: E402
 from motionwords.clients.schedule import load_sources  # noqa: E402
 from motionwords.daemon import streams  # noqa: E402
 from motionwords.daemon.build import build_index  # noqa: E402
@@ -82,22 +81,8 @@ def in_process(engine: Engine, frames: list[list[list[bytes]]], n_frames: int) -
 
 
 def start(index: Path, live: bool, events: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "motionwords.daemon.cli", "serve", "--index", str(index),
-           "--set", f'zmq.frames="tcp://127.0.0.1:{PORTS["frames"]}"',
-           "--set", f'zmq.results="tcp://127.0.0.1:{PORTS["results"]}"',
-           "--set", f'zmq.control="tcp://127.0.0.1:{PORTS["control"]}"',
-           "--set", "osc.enabled=false", "--set", "osc.destinations=[]",
-           "--set", "streams.max_frame_rate_hz=1000000.0", "--set", 'service.log_level="WARNING"',
-           "--set", f"rerank.live={'true' if live else 'false'}", "--set", f'rerank.live_events="{events}"']
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
-    for _ in range(300):
-        try:
-            if request(f"tcp://127.0.0.1:{PORTS['control']}", "ping", timeout_ms=200).ok:
-                return proc
-        except NoAnswer:
-            pass
-    proc.kill()
-    raise SystemExit("daemon did not start")
+    return machine.start_serve(index, PORTS, "streams.max_frame_rate_hz=1000000.0",
+                               f"rerank.live={'true' if live else 'false'}", f'rerank.live_events="{events}"')
 
 
 def main() -> None:

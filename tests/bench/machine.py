@@ -11,11 +11,13 @@ import contextlib
 import io
 import os
 import platform
+import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 
-__all__ = ["describe", "load_note", "rss_mb"]
+__all__ = ["describe", "load_note", "rss_mb", "start_serve"]
 
 
 def _blas() -> str:
@@ -80,3 +82,29 @@ def rss_mb(pid: int | str = "self") -> float:
 
 if __name__ == "__main__":
     print(describe())
+
+
+def start_serve(index: Path, ports: dict[str, int], *settings: str) -> subprocess.Popen:
+    """``motionwords serve`` of ``index`` on loopback ``ports`` (frames, results, control), OSC off.
+
+    ``settings``: more ``KEY=VALUE`` overrides (``--set``), after the defaults here (log level
+    WARNING). Returns once the daemon answers ``ping``; exits the script if it never does.
+    """
+    from motionwords.clients.control import NoAnswer, request
+
+    cmd = [sys.executable, "-m", "motionwords.daemon.cli", "serve", "--index", str(index),
+           "--set", f'zmq.frames="tcp://127.0.0.1:{ports["frames"]}"',
+           "--set", f'zmq.results="tcp://127.0.0.1:{ports["results"]}"',
+           "--set", f'zmq.control="tcp://127.0.0.1:{ports["control"]}"',
+           "--set", "osc.enabled=false", "--set", "osc.destinations=[]", "--set", 'service.log_level="WARNING"']
+    for setting in settings:
+        cmd += ["--set", setting]
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
+    for _ in range(300):
+        try:
+            if request(f"tcp://127.0.0.1:{ports['control']}", "ping", timeout_ms=200).ok:
+                return proc
+        except NoAnswer:
+            pass
+    proc.kill()
+    raise SystemExit("daemon did not start")

@@ -4,13 +4,15 @@ the same bits offline and live, and 0 keeping every feature as it was."""
 from __future__ import annotations
 
 import copy
+import json
+import shutil
 
 import numpy as np
 import pytest
 
 from motionwords.clients import synth
 from motionwords.daemon.build import build_index, fit_library, load_clips, word_counts
-from motionwords.daemon.config import BuildConfig, load_config
+from motionwords.daemon.config import BuildConfig, build_config_from_index, load_config
 from motionwords.daemon.engine.features import FEATURE_NAMES, N_FEATURES, S_ROOT
 from motionwords.daemon.engine.root_smoothing import RootSmoother, smooth_frames, smooth_root_motion
 from motionwords.daemon.loaded_index import Engine
@@ -157,3 +159,19 @@ def test_smoothed_root_motion_keeps_left_right_and_both_hands_apart():
     for q in queries:
         hits = index.hits_from_scores(index.score_counts(word_counts(vocabulary, q.features, config)), N_LIBRARY)
         assert [library[h.clip].label for h in hits] == [q.label] * N_LIBRARY, q.label
+
+
+def test_an_index_that_does_not_record_the_key_is_served_as_it_was_built(smoothed_index, tmp_path):
+    # Indexes written before build.root_smooth_s existed were built with per-frame root
+    # columns: loading one must not apply today's default (0.5 s) to its live and query rows.
+    out, _, _ = smoothed_index
+    old = tmp_path / "old"
+    shutil.copytree(out, old)
+    manifest = json.loads((old / "manifest.json").read_text(encoding="utf-8"))
+    recorded = manifest["config"]["build"] if "build" in manifest["config"] else manifest["config"]
+    assert recorded.pop("root_smooth_s") == 0.5
+    (old / "manifest.json").write_text(json.dumps(manifest), encoding="utf-8")
+    assert Engine.load(out).root_smooth_frames == 15
+    assert Engine.load(old).root_smooth_frames == 1
+    assert build_config_from_index(recorded).root_smooth_s == 0.0
+    assert load_config().build.root_smooth_s == 0.5  # while new builds smooth
