@@ -19,8 +19,9 @@ import argparse
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
+
+import machine
 
 
 def _payloads(n_joints: int, n_frames: int) -> list[list[bytes]]:
@@ -33,22 +34,6 @@ def _payloads(n_joints: int, n_frames: int) -> list[list[bytes]]:
     rng = np.random.default_rng(0)
     return [wire.encode(Frame("stage-1", i, i / 120.0, rng.normal(size=(n_joints, 3)), joints=names))
             for i in range(n_frames)]
-
-
-def _chunked_seconds(fn, items: list, repeat: int, chunk: int = 50) -> float:
-    """Sum over chunks of ``chunk`` items of the best of ``repeat`` timings of ``fn(chunk)``.
-
-    Short chunks fit between other processes' time slices on a busy machine, whichever
-    function is timed, so two functions of very different cost are compared fairly.
-    """
-    chunks = [items[i:i + chunk] for i in range(0, len(items), chunk)]
-    best = [float("inf")] * len(chunks)
-    for _ in range(repeat):
-        for k, part in enumerate(chunks):
-            t0 = time.perf_counter()
-            fn(part)
-            best[k] = min(best[k], time.perf_counter() - t0)
-    return sum(best)
 
 
 def _worker(n_joints: int, n_frames: int, repeat: int) -> dict[str, float]:
@@ -77,9 +62,9 @@ def _worker(n_joints: int, n_frames: int, repeat: int) -> dict[str, float]:
             assembler.feed(datagram)
 
     run_decode(parts)  # warm the caches (names, unpacker options)
-    return {"decode_s": _chunked_seconds(run_decode, parts, repeat) / n_frames,
-            "unpack_s": _chunked_seconds(run_unpack, payloads, repeat) / n_frames,
-            "osc_s": _chunked_seconds(run_osc, bundles, repeat, chunk=10) / len(bundles),
+    return {"decode_s": machine.chunked_best_s(run_decode, parts, repeat) / n_frames,
+            "unpack_s": machine.chunked_best_s(run_unpack, payloads, repeat) / n_frames,
+            "osc_s": machine.chunked_best_s(run_osc, bundles, repeat, chunk=10) / len(bundles),
             "tree": str(Path(wire.__file__).resolve().parents[1])}
 
 

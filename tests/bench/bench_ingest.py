@@ -56,7 +56,6 @@ import bench_daemon  # noqa: E402
 import machine  # noqa: E402
 from bench_osc import udp_drops  # noqa: E402
 
-from motionwords.clients.control import NoAnswer, request  # noqa: E402
 from motionwords.clients.schedule import load_sources  # noqa: E402
 from motionwords.daemon import service  # noqa: E402
 from motionwords.protocol import osc, wire  # noqa: E402
@@ -112,26 +111,10 @@ def frames_of(sources, n_streams: int, n_frames: int, tag: str) -> list[list[Fra
 
 
 def start_daemon(index: Path, osc_port: int, max_streams: int, osc_buffer: int | None = None) -> subprocess.Popen:
-    p = bench_daemon.PORTS
-    cmd = [sys.executable, "-m", "motionwords.daemon.cli", "serve", "--index", str(index),
-           "--set", f'zmq.frames="tcp://127.0.0.1:{p["frames"]}"',
-           "--set", f'zmq.results="tcp://127.0.0.1:{p["results"]}"',
-           "--set", f'zmq.control="tcp://127.0.0.1:{p["control"]}"',
-           "--set", "osc.enabled=true", "--set", f'osc.listen="127.0.0.1:{osc_port}"',
-           "--set", "osc.destinations=[]", "--set", f"limits.max_streams={max_streams}",
-           "--set", "streams.max_frame_rate_hz=1000000.0", "--set", "streams.idle_timeout_s=2.0",
-           "--set", "service.log_level=\"WARNING\"",
-           *(("--set", f"osc.receive_buffer_bytes={osc_buffer}") if osc_buffer else ())]
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
-    for _ in range(300):
-        try:
-            if request(f"tcp://127.0.0.1:{p['control']}", "ping", timeout_ms=200).ok:
-                return proc
-        except NoAnswer:
-            if proc.poll() is not None:
-                break
-    proc.kill()
-    raise SystemExit("daemon did not start")
+    return machine.start_serve(index, bench_daemon.PORTS, "osc.enabled=true", f'osc.listen="127.0.0.1:{osc_port}"',
+                               f"limits.max_streams={max_streams}", "streams.max_frame_rate_hz=1000000.0",
+                               "streams.idle_timeout_s=2.0",
+                               *((f"osc.receive_buffer_bytes={osc_buffer}",) if osc_buffer else ()))
 
 
 # --------------------------------------------------------------------------- ceiling

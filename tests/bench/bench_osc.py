@@ -72,16 +72,9 @@ def vmc_bundle(t: float, seed: int = 0) -> tuple[bytes, list[bytes]]:
     return build_bundle(messages), [m.dgram for m in messages]
 
 
-def _best_per_item(fn, items: list, repeat: int, chunk: int = 10) -> float:
-    """Seconds per item: the sum over chunks of the best of ``repeat`` timings of ``fn(chunk)``."""
-    chunks = [items[i:i + chunk] for i in range(0, len(items), chunk)]
-    best = [float("inf")] * len(chunks)
-    for _ in range(repeat):
-        for k, part in enumerate(chunks):
-            t0 = time.perf_counter()
-            fn(part)
-            best[k] = min(best[k], time.perf_counter() - t0)
-    return sum(best) / len(items)
+def _per_item(fn, items: list, repeat: int, chunk: int = 10) -> float:
+    """Seconds per item: :func:`machine.chunked_best_s` over chunks of ``chunk``, divided by the items."""
+    return machine.chunked_best_s(fn, items, repeat, chunk) / len(items)
 
 
 def worker(n_streams: int, n_joints: int, n_frames: int, repeat: int) -> dict[str, object]:
@@ -121,12 +114,12 @@ def worker(n_streams: int, n_joints: int, n_frames: int, repeat: int) -> dict[st
             receiver.feed(d, source=("127.0.0.1", 39540), received_s=0.0)
 
     out: dict[str, object] = {
-        "osc_steady_s": _best_per_item(feed, bundles, repeat),
-        "osc_general_s": _best_per_item(feed, general, repeat),
-        "osc_plain_s": _best_per_item(feed_plain, plain, repeat),
-        "zmq_decode_s": _best_per_item(decode, payloads, repeat),
-        "vmc_bundle_s": _best_per_item(feed_vmc, [b for b, _ in vmc_frames], repeat, chunk=2),
-        "vmc_plain_s": _best_per_item(feed_vmc, [m for _, ms in vmc_frames[:4] for m in ms], repeat),
+        "osc_steady_s": _per_item(feed, bundles, repeat),
+        "osc_general_s": _per_item(feed, general, repeat),
+        "osc_plain_s": _per_item(feed_plain, plain, repeat),
+        "zmq_decode_s": _per_item(decode, payloads, repeat),
+        "vmc_bundle_s": _per_item(feed_vmc, [b for b, _ in vmc_frames], repeat, chunk=2),
+        "vmc_plain_s": _per_item(feed_vmc, [m for _, ms in vmc_frames[:4] for m in ms], repeat),
         "bundle_bytes": len(bundles[0]), "vmc_bundle_bytes": len(vmc_frames[0][0]), "vmc_messages": n_messages,
         "tree": str(Path(osc.__file__).resolve().parents[1]),
     }

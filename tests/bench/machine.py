@@ -13,11 +13,13 @@ import os
 import platform
 import subprocess
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["describe", "load_note", "rss_mb", "start_serve"]
+__all__ = ["chunked_best_s", "describe", "load_note", "rss_mb", "start_serve"]
 
 
 def _blas() -> str:
@@ -105,6 +107,23 @@ def start_serve(index: Path, ports: dict[str, int], *settings: str) -> subproces
             if request(f"tcp://127.0.0.1:{ports['control']}", "ping", timeout_ms=200).ok:
                 return proc
         except NoAnswer:
-            pass
+            if proc.poll() is not None:  # it exited (a bad setting, a busy port): no point waiting
+                break
     proc.kill()
     raise SystemExit("daemon did not start")
+
+
+def chunked_best_s(fn: Callable[[list], object], items: list, repeat: int, chunk: int = 50) -> float:
+    """Sum over chunks of ``chunk`` items of the best of ``repeat`` timings of ``fn(chunk)``, seconds.
+
+    Short chunks fit between other processes' time slices on a busy machine, whichever
+    function is timed, so two functions of very different cost are compared fairly.
+    """
+    chunks = [items[i:i + chunk] for i in range(0, len(items), chunk)]
+    best = [float("inf")] * len(chunks)
+    for _ in range(repeat):
+        for k, part in enumerate(chunks):
+            t0 = time.perf_counter()
+            fn(part)
+            best[k] = min(best[k], time.perf_counter() - t0)
+    return sum(best)
