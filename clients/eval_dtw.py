@@ -13,9 +13,9 @@ from collections.abc import Sequence
 from typing import Any, TextIO
 
 import numpy as np
-from numpy.typing import NDArray
 
 from motionwords.clients.eval_folds import Fold, Ranking, make_folds, run_folds, summarise
+from motionwords.daemon.engine.rerank import decimate
 
 __all__ = ["evaluate_dtw", "decimate"]
 
@@ -107,12 +107,3 @@ def _rank_dtw(fold: Fold, clips: Sequence[Any], band: int | float | None, step: 
         order = np.array([position[others[j]] for j in np.argsort(dist, kind="stable")], dtype=np.int64)
         out.append((q, order, us))
     return out
-
-
-def decimate(x: NDArray[np.float64], step: int) -> NDArray[np.float64]:
-    """Mean of each run of ``step`` frames (the last run may be shorter)."""
-    if step == 1 or x.shape[0] <= step:
-        return np.ascontiguousarray(x) if step == 1 else x.mean(axis=0, keepdims=True)
-    starts = np.arange(0, x.shape[0], step)
-    sums = np.add.reduceat(x, starts, axis=0)
-    return sums / np.diff(np.append(starts, x.shape[0]))[:, None]

@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from motionwords.daemon.engine.dtw import band_frames, fast_dtw_module
 from motionwords.daemon.engine.order_dtw import banded_dtw
-from motionwords.daemon.engine.rerank import FUSIONS, DtwReranker, fuse
+from motionwords.daemon.engine.rerank import FUSIONS, DtwReranker, decimate, fuse
 
 __all__ = ["METHODS", "COLUMN_SETS", "LIVE_EVENTS", "RerankParams", "OrderReranker", "make_reranker"]
 
@@ -207,7 +207,7 @@ class OrderReranker:
         return ((np.asarray(rows)[:, self._cols] - self.shift_) / self.scale_) @ self.axes_
 
     def _reduce(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        return _decimate(((x - self.shift_) / self.scale_) @ self.axes_, self.step)
+        return decimate(((x - self.shift_) / self.scale_) @ self.axes_, self.step)
 
     def costs(self, query: NDArray[np.float64], clips: Sequence[int] | NDArray[np.integer]
               ) -> NDArray[np.float64]:
@@ -260,12 +260,3 @@ def make_reranker(params: RerankParams, clip_features: Sequence[ArrayLike], sour
         return DtwReranker(n_candidates=params.n_candidates, band=params.band, step=2, fusion=params.fusion,
                            alpha=params.alpha, columns=COLUMN_SETS[params.columns]).fit(clip_features)
     return OrderReranker(params, source_rate_hz).fit(clip_features)
-
-
-def _decimate(x: NDArray[np.float64], step: int) -> NDArray[np.float64]:
-    """Mean of each run of ``step`` frames (the last run may be shorter)."""
-    if step == 1:
-        return np.ascontiguousarray(x)
-    starts = np.arange(0, x.shape[0], step)
-    sums = np.add.reduceat(x, starts, axis=0)
-    return sums / np.diff(np.append(starts, x.shape[0]))[:, None]

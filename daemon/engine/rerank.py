@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from motionwords.daemon.engine.dtw import band_frames, dtw_matrix, has_fast_dtw
 
-__all__ = ["FUSIONS", "DtwReranker", "dtw_batch", "fuse"]
+__all__ = ["FUSIONS", "DtwReranker", "decimate", "dtw_batch", "fuse"]
 
 #: Accepted values of ``DtwReranker(fusion=...)`` and :func:`fuse`.
 FUSIONS: tuple[str, ...] = ("rank", "minmax")
@@ -247,7 +247,7 @@ class DtwReranker:
 
     def _prepare(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         x = (x - self.shift_) / self.scale_
-        return _decimate(x, self.step) if self.length is None else _aggregate(x, self.length)
+        return decimate(x, self.step) if self.length is None else _aggregate(x, self.length)
 
     def costs(self, query: NDArray[np.float64], clips: Sequence[int]) -> NDArray[np.float64]:
         """``dtw^2 / (n + m)`` of a prepared query (:meth:`prepare`) against library clips."""
@@ -298,7 +298,7 @@ def _aggregate(x: NDArray[np.float64], length: int) -> NDArray[np.float64]:
     return np.diff(at_edges, axis=0) * (length / n)
 
 
-def _decimate(x: NDArray[np.float64], step: int) -> NDArray[np.float64]:
+def decimate(x: NDArray[np.float64], step: int) -> NDArray[np.float64]:
     """Mean of each run of ``step`` frames (the last run may be shorter)."""
     if step == 1:
         return np.ascontiguousarray(x)

@@ -86,16 +86,6 @@ def engine_class():
     return Engine
 
 
-def _free_ports(n: int) -> list[int]:
-    socks = [socket.socket() for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
-
-
 def frames_of(sources, n_streams: int, n_frames: int, tag: str) -> list[list[Frame]]:
     """n_streams streams of n_frames 120 Hz Frames (``<tag><k>``), poses of the library's clips."""
     cache: dict[int, np.ndarray] = {}
@@ -175,7 +165,7 @@ def ceiling_run(ctx: zmq.Context, encoded: list[list[list[bytes]]], decode: bool
     Every frame is sent (flow-controlled); the child times its loop from its first frame to
     its last, so frames queued in the sockets' buffers do not flatter the rate.
     """
-    endpoint = f"tcp://127.0.0.1:{_free_ports(1)[0]}"
+    endpoint = f"tcp://127.0.0.1:{bench_daemon.free_ports(1)[0]}"
     n_total = len(encoded) * len(encoded[0])
     child = subprocess.Popen([sys.executable, __file__, "--ceiling-receiver", endpoint, str(n_total),
                               "1" if decode else "0"],
@@ -421,7 +411,7 @@ def main(argv: list[str] | None = None) -> int:
         args.seconds, args.throughput_seconds, args.profile_frames = 2.0, 3.0, 200
     counts = [int(c) for c in args.streams.split(",")]
     print(machine.describe())
-    frames_port, results_port, control_port, osc_port = _free_ports(4)
+    frames_port, results_port, control_port, osc_port = bench_daemon.free_ports(4)
     bench_daemon.PORTS.update(frames=frames_port, results=results_port, control=control_port)
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
