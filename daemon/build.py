@@ -4,9 +4,10 @@ This module composes the engine for offline work: it finds files, reads labels, 
 per-file task (``parse_files.featurise_batch``: parse through the parse cache, map the rig,
 compute relational features at the analysis rate) on a runner (``cluster.py``: this process,
 a process pool or Dask), turns the results into :class:`ClipData` (labels, unique ids,
-checks), fits the vocabularies and the index (:func:`fit_library`, ``build_fit.py``) and saves them. A bad file
-is reported and skipped (``strict`` makes it fatal). The numeric work itself lives in
-``motionwords.daemon.engine``; nothing here opens a socket.
+checks), fits the vocabularies and the index (:func:`fit_library`, ``build_fit.py``; read back from
+the build cache when unchanged, ``fit_library_cached``) and saves them. The parse stage is
+``build_parse.featurise_files``. A bad file is reported and skipped (``strict`` makes it
+fatal). The numeric work itself lives in ``motionwords.daemon.engine``; nothing here opens a socket.
 """
 
 from __future__ import annotations
@@ -22,8 +23,9 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from motionwords.daemon import cluster
-from motionwords.daemon.build_fit import fit_library, vocabulary_blocks, word_counts
+from motionwords.daemon.build_fit import fit_library, fit_library_cached, vocabulary_blocks, word_counts
+from motionwords.daemon.build_order_cache import cached_order
+from motionwords.daemon.build_parse import featurise_files, fit_cache_folder
 from motionwords.daemon.config import BuildConfig, config_to_dict
 from motionwords.daemon.engine.features import FEATURE_NAMES
 from motionwords.daemon.engine.index_checks import MAX_CLIP_NAME_LEN
@@ -31,8 +33,7 @@ from motionwords.daemon.engine.order import OrderReranker, RerankParams
 from motionwords.daemon.engine.order_store import ORDER_FILE, save_order
 from motionwords.daemon.engine.poses import PoseSet
 from motionwords.daemon.engine.store import save_index
-from motionwords.daemon.parse_files import default_cache_dir, featurise_batch, naming_file
-from motionwords.daemon.progress import Progress
+from motionwords.daemon.parse_files import default_cache_dir, naming_file
 from motionwords.protocol.bvh import find_bvh_files, scan_bvh_paths
 from motionwords.protocol.errors import MotionwordsError
 from motionwords.protocol.fields import NOT_PRINTABLE, is_printable
@@ -121,12 +122,24 @@ class BuildSummary:
     #: Clips whose features and poses came from the parse cache too (``parse_files.feature_settings`` equal).
     n_features_cached: int = 0
     failures: list[BuildFailure] = field(default_factory=list)
+    #: The fit stages read from the build cache: ``vocabulary`` (``daemon/vocabulary_cache.py``),
+    #: ``index`` (``daemon/build_index_cache.py``), ``order`` (``daemon/build_order_cache.py``).
+    cached_stages: list[str] = field(default_factory=list)
+    #: Seconds per stage: ``parse+features``, ``vocabulary+index`` (split in :attr:`fit_seconds`),
+    #: ``save``, ``order`` (the order re-ranker's fit, 0 without it).
     seconds: dict[str, float] = field(default_factory=dict)
+    #: ``vocabulary+index`` split: ``vocabulary`` (k-means or the cache), ``words``, ``index``.
+    fit_seconds: dict[str, float] = field(default_factory=dict)
     #: Seconds the workers spent, summed over files: ``parse`` (read + parse or cache read), ``features``.
     worker_seconds: dict[str, float] = field(default_factory=dict)
 
     def report(self) -> str:
-        stages = ", ".join(f"{k} {v:.2f}s" for k, v in self.seconds.items())
+        def stage(name: str, seconds: float) -> str:
+            return f"{name} {seconds:.2f}s" + (" cached" if name in self.cached_stages else "")
+
+        split = ", ".join(stage(k, v) for k, v in self.fit_seconds.items())
+        stages = ", ".join(stage(k, v) + (f" ({split})" if k == "vocabulary+index" and split else "")
+                           for k, v in self.seconds.items())
         lines = [
             f"clips {self.n_clips} (of {self.n_files} files; {self.n_cached} from cache), "
             f"frames {self.n_frames}, words {self.n_words}{self.vocabularies}, stop words {self.n_stop_words}, "
@@ -218,25 +231,6 @@ def load_clips(
     return clips, failures
 
 
-def featurise_files(files: list[str], config: BuildConfig, cache_dir: str | None, *,
-                    progress: TextIO | None = sys.stderr, scheduler: str | None = None) -> dict[str, dict[str, Any]]:
-    """Run ``parse_files.featurise_batch`` over ``files`` on a runner; its results keyed by file.
-
-    Where the task runs (this process, the process pool or Dask) is the runner's choice
-    (``cluster.open_runner``); the task and its result are the same everywhere.
-    """
-    results: dict[str, dict[str, Any]] = {}
-    with Progress(len(files), "files parsed", progress) as bar, \
-            cluster.open_runner(scheduler, n_jobs=config.n_jobs, n_tasks=len(files),
-                                serial=cache_dir is None) as runner:
-        for batch_results in runner.map(featurise_batch, cluster.batches_of(files, runner.n_workers),
-                                        config, cache_dir):
-            for r in batch_results:
-                results[r["file"]] = r
-            bar.advance(len(batch_results))
-    return results
-
-
 def _unusable(features: np.ndarray, label: str | None, rate_hz: float) -> str:
     """Why a parsed clip cannot join the library ("" if it can): too short, or a label the wire refuses."""
     if features.shape[0] < 2:
@@ -300,7 +294,9 @@ def build_index(
         raise MotionwordsError(f"no usable clips to build an index from: {len(summary.failures)} skipped, "
                                f"the first {summary.failures[0].error}")
     t1 = time.perf_counter()
-    vocabulary, index, _ = fit_library(clips, config)
+    stats: dict[str, Any] = {}
+    vocabulary_cache = fit_cache_folder(config) if use_cache else None
+    vocabulary, index = fit_library_cached(clips, config, vocabulary_cache, stats)
     t2 = time.perf_counter()
     poses = None
     clip_poses = [c.poses for c in clips if c.poses is not None]
@@ -308,11 +304,10 @@ def build_index(
         poses = PoseSet.from_clips(clip_poses, config.pose_rate_hz)
     save_index(out_dir, vocabulary, index, feature_names=list(FEATURE_NAMES),
                clips=[c.describe(config.rate_hz) for c in clips], config=config_to_dict(config), poses=poses)
-    if rerank is not None and rerank.method == "order":
-        save_order(out_dir, OrderReranker(rerank, config.rate_hz).fit([c.features for c in clips]))
-    else:
-        (Path(out_dir) / ORDER_FILE).unlink(missing_ok=True)
     t3 = time.perf_counter()
+    if _write_order(out_dir, clips, config.rate_hz, rerank, vocabulary_cache):
+        stats["cached"].append("order")
+    t4 = time.perf_counter()
     summary.n_clips = len(clips)
     summary.n_frames = int(sum(c.n_frames for c in clips))
     summary.n_words = vocabulary.n_words
@@ -320,5 +315,22 @@ def build_index(
         f"{b.name} {v.n_words}" for b, v in zip(vocabulary.blocks, vocabulary.vocabularies)) + ")"
     summary.n_stop_words = int(np.count_nonzero(index.stop_))
     summary.n_docs = int(index.n_docs_)
-    summary.seconds = {"parse+features": t1 - t0, "vocabulary+index": t2 - t1, "save": t3 - t2}
+    summary.cached_stages = stats.pop("cached")
+    summary.fit_seconds = stats
+    summary.seconds = {"parse+features": t1 - t0, "vocabulary+index": t2 - t1, "save": t3 - t2, "order": t4 - t3}
     return summary
+
+
+def _write_order(out_dir: str | os.PathLike[str], clips: list[ClipData], rate_hz: float,
+                 rerank: RerankParams | None, cache: Path | None) -> bool:
+    """The order re-ranker's ``order.npz`` beside the index (``rerank.method = "order"``), else none.
+
+    The same bytes come from the build cache when the rows, settings and index are unchanged
+    (``build_order_cache.py``): True then.
+    """
+    if rerank is None or rerank.method != "order":
+        (Path(out_dir) / ORDER_FILE).unlink(missing_ok=True)
+        return False
+    features = [c.features for c in clips]
+    return cached_order(cache, out_dir, features, rerank, rate_hz,
+                        lambda: save_order(out_dir, OrderReranker(rerank, rate_hz).fit(features)))

@@ -5,7 +5,9 @@ runs three stages, each a public function so that the build bench can time it:
 
 1. :func:`fit_vocabulary`: the k-means vocabularies of :func:`vocabulary_blocks`, fitted side
    by side on the cores (``daemon/vocabulary_threads.py``; ``build.n_jobs``, 1 = one after the other),
-   or with ``MiniBatchKMeans`` clip by clip above ``build.minibatch_above_frames``;
+   or with ``MiniBatchKMeans`` clip by clip above ``build.minibatch_above_frames``; or read
+   back from the vocabulary cache when the clips' rows and the settings are those of an earlier
+   build (``daemon/vocabulary_cache.py``; ``motionwords build`` without ``--no-cache``);
 2. :func:`clip_words`: every clip's words, hard or soft (``VocabularySet.uses_weighted_words``),
    clip by clip in threads (a clip's words do not depend on the other rows of a call:
    ``engine/assign.py``), BLAS on one thread each;
@@ -16,25 +18,29 @@ Every stage gives the same result whatever the number of threads. Nothing here o
 
 from __future__ import annotations
 
+import os
+import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
+from motionwords.daemon import build_index_cache, vocabulary_cache
 from motionwords.daemon.config import BuildConfig
 from motionwords.daemon.engine.documents import make_documents
 from motionwords.daemon.engine.features import N_FEATURES, N_POSE_FEATURES, column_weights
 from motionwords.daemon.engine.index import MotionIndex
 from motionwords.daemon.engine.vocabularies import Block, VocabularySet, fit_vocabulary_set
 from motionwords.daemon.engine.vocabulary import Vocabulary
+from motionwords.daemon.vocabulary_cache import cached_fit
 from motionwords.daemon.vocabulary_threads import default_fit_workers, fit_vocabularies
 from motionwords.protocol.errors import MotionwordsError
 
 if TYPE_CHECKING:
     from motionwords.daemon.build import ClipData
 
-__all__ = ["vocabulary_blocks", "fit_vocabulary", "clip_words", "fit_library", "word_counts"]
+__all__ = ["vocabulary_blocks", "fit_vocabulary", "clip_words", "fit_library", "fit_library_cached", "word_counts"]
 
 #: Clip words: per clip, int32 (n_frames, m) word ids and float32 weights (None for hard words).
 ClipWords = list[tuple[np.ndarray, np.ndarray | None]]
@@ -76,7 +82,8 @@ def fit_vocabulary(clips: Sequence[ClipData], config: BuildConfig) -> Vocabulary
 
     return fit_vocabulary_set(np.concatenate([c.features for c in clips]), blocks, n_words, column_weights=weights,
                               scaling=config.scaling, seed=config.seed, max_fit_frames=config.max_fit_frames,
-                              n_init=config.kmeans_n_init, fit_all=side_by_side)
+                              n_init=config.kmeans_n_init, init_frames=config.kmeans_init_frames,
+                              max_iter=config.kmeans_max_iter, fit_all=side_by_side)
 
 
 def clip_words(vocabulary: VocabularySet, clips: Sequence[ClipData], config: BuildConfig) -> ClipWords:
@@ -105,12 +112,18 @@ def clip_words(vocabulary: VocabularySet, clips: Sequence[ClipData], config: Bui
         return [w for part in pool.map(words_of, runs) for w in part]
 
 
-def fit_library(clips: list[ClipData], config: BuildConfig) -> tuple[VocabularySet, MotionIndex, list[np.ndarray]]:
+def fit_library(clips: list[ClipData], config: BuildConfig, *,
+                vocabulary_cache: str | os.PathLike[str] | None = None, stats: dict[str, Any] | None = None,
+                vocabulary_key: str = "") -> tuple[VocabularySet, MotionIndex, list[np.ndarray]]:
     """Fit the vocabularies on all clips' frames and the index on their words.
 
     The vocabularies are :func:`vocabulary_blocks`'s; how a frame counts (one hard word, or
     every block's ``soft_words`` nearest words, weighted) is
-    ``VocabularySet.uses_weighted_words``'s rule.
+    ``VocabularySet.uses_weighted_words``'s rule. ``vocabulary_cache``: a folder of
+    ``daemon/vocabulary_cache.py`` entries, read instead of fitting when the clips' rows and
+    the settings match (None: always fit), ``vocabulary_key`` its key when known. ``stats``,
+    when given, receives the seconds of each stage (``vocabulary``, ``words``, ``index``) and
+    ``cached`` (the stages read from a cache: ``["vocabulary"]`` or ``[]``).
 
     Returns
     -------
@@ -120,19 +133,55 @@ def fit_library(clips: list[ClipData], config: BuildConfig) -> tuple[VocabularyS
     """
     if not clips:
         raise MotionwordsError("no usable clips to build an index from")
-    vocabulary = fit_vocabulary(clips, config)
+    t0 = time.perf_counter()
+    vocabulary, hit = cached_fit(vocabulary_cache, [c.features for c in clips], config,
+                                 vocabulary_blocks(config)[0], lambda: fit_vocabulary(clips, config), vocabulary_key)
+    t1 = time.perf_counter()
     documents = make_documents([c.features.shape[0] for c in clips], config.rate_hz,
                                config.segment_window_s, config.segment_hop_s)
     index = MotionIndex(stop_share=config.stop_share, tf=config.doc_tf)
     words = clip_words(vocabulary, clips, config)
+    t2 = time.perf_counter()
+    # Weighted: column 0 is the full vocabulary's nearest word, so no second pass over the frames.
+    hard = [np.ascontiguousarray(w[:, 0]) for w, _ in words]
     if vocabulary.uses_weighted_words(config.soft_words):
         index.fit([w for w, _ in words], vocabulary.n_words, documents, config.rate_hz,
                   clip_weights=[cast(np.ndarray, q) for _, q in words])  # weighted: never None
-        # Column 0 is the full vocabulary's nearest word: no second pass over the frames.
-        return vocabulary, index, [np.ascontiguousarray(w[:, 0]) for w, _ in words]
-    hard = [np.ascontiguousarray(w[:, 0]) for w, _ in words]
-    index.fit(hard, config.n_words, documents, config.rate_hz)
+    else:
+        index.fit(hard, config.n_words, documents, config.rate_hz)
+    if stats is not None:
+        stats.update(vocabulary=t1 - t0, words=t2 - t1, index=time.perf_counter() - t2,
+                     cached=["vocabulary"] if hit else [])
     return vocabulary, index, hard
+
+
+def fit_library_cached(clips: list[ClipData], config: BuildConfig, cache: str | os.PathLike[str] | None,
+                       stats: dict[str, Any]) -> tuple[VocabularySet, MotionIndex]:
+    """:func:`fit_library`'s vocabularies and index, read from the build cache folder ``cache`` when they are there.
+
+    The build's fit: with the vocabulary cache's entry (``vocabulary_cache.py``) and the index
+    cache's (``build_index_cache.py``: the same rows, every setting, the engine's code) no
+    clip's words are computed; with the vocabularies alone, the words and the index are, and
+    stored; else everything is fitted. ``cache`` None fits everything and stores nothing.
+    ``stats`` as :func:`fit_library`'s (``cached`` may also name ``"index"``).
+    """
+    if cache is None:
+        vocabulary, index, _ = fit_library(clips, config, stats=stats)
+        return vocabulary, index
+    t0 = time.perf_counter()
+    features = [c.features for c in clips]
+    blocks = vocabulary_blocks(config)[0]
+    key = vocabulary_cache.vocabulary_key(features, config, len(blocks))
+    found = vocabulary_cache.read_vocabularies(cache, key, blocks)
+    if found is not None:
+        t1 = time.perf_counter()
+        cached_index = build_index_cache.read_index(cache, build_index_cache.index_key(key, config), config)
+        if cached_index is not None:
+            stats.update(vocabulary=t1 - t0, words=0.0, index=time.perf_counter() - t1, cached=["vocabulary", "index"])
+            return found, cached_index
+    vocabulary, index, _ = fit_library(clips, config, vocabulary_cache=cache, stats=stats, vocabulary_key=key)
+    build_index_cache.write_index(cache, build_index_cache.index_key(key, config), index)
+    return vocabulary, index
 
 
 def word_counts(vocabulary: VocabularySet, features: np.ndarray, config: BuildConfig) -> np.ndarray:

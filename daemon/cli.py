@@ -90,7 +90,8 @@ def _add_build(add_parser: AddParser) -> None:
     p.add_argument("library", nargs="+", metavar="LIBRARY_DIR_OR_FILES")
     p.add_argument("-o", "--output", required=True, metavar="INDEX", help="index directory to write")
     p.add_argument("--labels", metavar="CSV", help="labels CSV (file,label,...): metadata only, never ranking")
-    p.add_argument("--no-cache", action="store_true", help="parse every file again")
+    p.add_argument("--no-cache", action="store_true",
+                   help="parse every file and fit the vocabularies, index and order re-ranker again (no build cache)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     from motionwords.daemon.cluster import add_scheduler_argument
 

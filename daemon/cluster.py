@@ -35,7 +35,7 @@ from typing import Any
 from motionwords.protocol.errors import ConfigError, MotionwordsError
 
 __all__ = [
-    "SCHEDULER_ENV", "LOCAL_CLUSTER_MIN_TASKS", "TASK_RETRIES", "has_distributed", "Runner",
+    "SCHEDULER_ENV", "TASK_RETRIES", "has_distributed", "Runner",
     "open_runner", "batches_of", "tag_batch", "tag_recordings", "add_scheduler_argument",
 ]
 
@@ -43,12 +43,11 @@ log = logging.getLogger(__name__)
 
 #: Environment variable naming the scheduler when ``--scheduler`` is not given.
 SCHEDULER_ENV = "MOTIONWORDS_SCHEDULER"
-#: Without a scheduler, a LocalCluster is started only for jobs of at least this many files:
-#: its start-up and shutdown cost about 1.5-2 s on this project's 2-core machine (workers
-#: spawned, numpy and scikit-learn imported in each), which is 10-20 % of a bandai1 build
-#: (174 files) and under 2 % from ~1,500 files (tests/bench/bench_cluster.py). Below it the
-#: process pool does the same work with the same task functions.
-LOCAL_CLUSTER_MIN_TASKS = 1000
+# Without a scheduler the process pool runs the per-file work, never a LocalCluster: on one
+# machine the pool does the same work on the same cores without the cluster's start-up and
+# shutdown (1.5-2 s, more under load). Measured at 16 x bandai1 (2,784 files, 2 cores, load 1-5,
+# pool / LocalCluster, alternated): cold 24.3 / 24.9 s and 29.4 / 36.2 s, parse cache warm
+# 1.8-2.9 / 3.3-4.3 s. ``--scheduler local`` still starts one (tests/bench/bench_cluster.py).
 #: ``retries=`` of every Dask task: a task that raised (a network file system hiccup) is run
 #: again this many times before its error is reported.
 TASK_RETRIES = 2
@@ -190,8 +189,8 @@ def open_runner(scheduler: str | None = None, *, n_jobs: int = 0, n_tasks: int =
     n_jobs : int
         Local processes (0: one per core); 1 makes ``auto`` and ``pool`` run in this process.
     n_tasks : int
-        Files the job has: ``auto`` starts a LocalCluster (when ``distributed`` is installed)
-        only from :data:`LOCAL_CLUSTER_MIN_TASKS` files, else a process pool.
+        Files the job has (the pool starts no more workers than that). ``auto`` is the
+        process pool, whatever the number: on one machine it beats a LocalCluster.
     serial : bool
         ``auto`` and ``pool`` run in this process (e.g. a build without a parse cache).
 
@@ -206,12 +205,7 @@ def open_runner(scheduler: str | None = None, *, n_jobs: int = 0, n_tasks: int =
     scheduler = scheduler.strip() or "auto"
     cores = n_jobs or os.cpu_count() or 1
     if scheduler == "auto":
-        if n_jobs == 1 or serial:
-            scheduler = "serial"
-        elif has_distributed() and n_tasks >= LOCAL_CLUSTER_MIN_TASKS:
-            scheduler = "local"
-        else:
-            scheduler = "pool"
+        scheduler = "serial" if n_jobs == 1 or serial else "pool"
     if scheduler == "serial" or (scheduler == "pool" and (cores == 1 or serial or n_tasks == 1)):
         return Runner("serial", 1)
     if scheduler == "pool":
@@ -260,9 +254,7 @@ def add_scheduler_argument(parser: Any) -> None:
     """The ``--scheduler ADDRESS`` flag of ``build``, ``tag`` and ``eval``."""
     parser.add_argument("--scheduler", metavar="ADDRESS", default=None,
                         help="run the per-file work as Dask tasks on this scheduler (tcp://host:8786), "
-                        f"or local / pool / serial; default ${SCHEDULER_ENV}, else a LocalCluster for "
-                        f"jobs of >= {LOCAL_CLUSTER_MIN_TASKS} files when dask[distributed] is installed, "
-                        "else the process pool")
+                        f"or local / pool / serial; default ${SCHEDULER_ENV}, else the process pool")
 
 
 def batches_of(items: Sequence[Any], n_workers: int) -> list[list[Any]]:

@@ -159,7 +159,7 @@ def build_config_from_index(settings: Any) -> BuildConfig:
 
 #: ``[build]`` keys added after indexes were first written whose default has since changed,
 #: with the value an index that does not record them was built with.
-BUILD_VALUES_BEFORE_THE_KEY: dict[str, Any] = {"root_smooth_s": 0.0}
+BUILD_VALUES_BEFORE_THE_KEY: dict[str, Any] = {"root_smooth_s": 0.0, "kmeans_init_frames": 0, "kmeans_max_iter": 300}
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:

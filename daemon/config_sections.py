@@ -42,6 +42,8 @@ class BuildConfig:
     seed: int = 0
     max_fit_frames: int = 100_000
     kmeans_n_init: int = 3
+    kmeans_init_frames: int = 20000
+    kmeans_max_iter: int = 20
     minibatch_above_frames: int = 5_000_000
     stop_share: float = 0.5
     doc_tf: str = "linear"
@@ -73,6 +75,12 @@ class BuildConfig:
         check_range("build.soft_width", self.soft_width, lo=0.01, hi=100.0)
         check_range("build.max_fit_frames", self.max_fit_frames, lo=100, hi=100_000_000)
         check_range("build.kmeans_n_init", self.kmeans_n_init, lo=1, hi=100, integer=True)
+        check_range("build.kmeans_init_frames", self.kmeans_init_frames, lo=0, hi=100_000_000, integer=True)
+        largest = max(self.n_words, self.limb_words, self.root_words)
+        if 0 < self.kmeans_init_frames < largest:
+            raise ConfigError(f"must be 0 (seed on every frame) or >= the largest vocabulary ({largest} words); "
+                              f"got {self.kmeans_init_frames}", key="build.kmeans_init_frames")
+        check_range("build.kmeans_max_iter", self.kmeans_max_iter, lo=1, hi=100_000, integer=True)
         check_range("build.minibatch_above_frames", self.minibatch_above_frames, lo=100, hi=10**12)
         check_range("build.stop_share", self.stop_share, lo=0.0, hi=1.0, lo_open=True)
         _check_choice("build.doc_tf", self.doc_tf, ("linear", "sublinear", "bm25"))

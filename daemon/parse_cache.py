@@ -32,9 +32,13 @@ from __future__ import annotations
 import contextlib
 import io
 import logging
+import math
 import os
+import re
+import struct
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +47,7 @@ import numpy as np
 from motionwords.protocol.rigs import CANONICAL_JOINTS
 from motionwords.protocol.safe_files import read_regular
 
-__all__ = ["MAX_ENTRY_BYTES", "ENTRY_KEYS", "FEATURE_KEYS", "read_entry", "write_entry"]
+__all__ = ["MAX_ENTRY_BYTES", "ENTRY_KEYS", "FEATURE_KEYS", "read_entry", "write_entry", "stored_members"]
 
 log = logging.getLogger(__name__)
 
@@ -95,12 +99,15 @@ def read_entry(path: str | os.PathLike[str]) -> dict[str, np.ndarray] | None:
     if not target.exists():
         return None
     try:
-        data = read_regular(target, MAX_ENTRY_BYTES)
-        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            if set(npz.files) not in (set(ENTRY_KEYS), set(ENTRY_KEYS) | set(FEATURE_KEYS)):
-                raise ValueError(f"holds {sorted(npz.files)}; expected {sorted(ENTRY_KEYS)}, "
-                                 f"with or without all of {sorted(FEATURE_KEYS)}")
-            arrays = {k: npz[k] for k in npz.files}
+        # A writable buffer: the arrays read from it are writable, as np.load's are.
+        data = bytearray(read_regular(target, MAX_ENTRY_BYTES))
+        arrays = stored_members(data)
+        if arrays is None:  # not laid out as write_entry lays it out: numpy's own reader
+            with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+                arrays = {k: npz[k] for k in npz.files}
+        if set(arrays) not in (set(ENTRY_KEYS), set(ENTRY_KEYS) | set(FEATURE_KEYS)):
+            raise ValueError(f"holds {sorted(arrays)}; expected {sorted(ENTRY_KEYS)}, "
+                             f"with or without all of {sorted(FEATURE_KEYS)}")
         _check(arrays)
         return arrays
     except (OSError, EOFError, ValueError, KeyError, NotImplementedError, RuntimeError, zipfile.BadZipFile) as exc:
@@ -108,6 +115,65 @@ def read_entry(path: str | os.PathLike[str]) -> dict[str, np.ndarray] | None:
         with contextlib.suppress(OSError):
             target.unlink()
         return None
+
+
+#: The ``.npy`` header ``np.save`` writes for a plain array, C or Fortran order (numpy >= 1.9's layout); any other
+#: header is read by ``np.load`` instead.
+_NPY_HEADER = re.compile(rb"\{'descr': '([<>|=]?[a-zA-Z][0-9]*)', 'fortran_order': (False|True), "
+                         rb"'shape': \(((?:[0-9]+, ?)*[0-9]*)\), \} *\n")
+
+
+def stored_members(data: bytearray) -> dict[str, np.ndarray] | None:
+    """The arrays of an uncompressed ``.npz`` as ``np.savez`` writes them, without ``np.load``'s per-member cost.
+
+    Each member's bytes are located through the zip's central directory and its local header
+    and checked against the member's CRC-32 (a mismatch raises ``zipfile.BadZipFile``, as
+    ``np.load`` does when it reads the member); each ``.npy`` header must be the plain one
+    ``np.save`` writes (dtype, order, shape) and the data exactly its size (``ValueError``).
+    The arrays are views of ``data``. None when a member is compressed, not ``.npy`` or has
+    another header: then ``np.load`` reads the archive (an entry read here is never read twice).
+    """
+    with zipfile.ZipFile(io.BytesIO(data)) as archive:
+        infos = archive.infolist()
+    view = memoryview(data)
+    out: dict[str, np.ndarray] = {}
+    for info in infos:
+        if info.compress_type != zipfile.ZIP_STORED or not info.filename.endswith(".npy"):
+            return None
+        at = info.header_offset
+        if view[at:at + 4] != b"PK\x03\x04":
+            raise zipfile.BadZipFile(f"{info.filename}: no local header where the directory says")
+        name_len, extra_len = struct.unpack_from("<HH", view, at + 26)
+        start = at + 30 + name_len + extra_len
+        member = view[start:start + info.file_size]
+        if len(member) != info.file_size or zlib.crc32(member) != info.CRC:
+            raise zipfile.BadZipFile(f"bad CRC-32 for member {info.filename!r}")
+        array = _npy(member)
+        if array is None:
+            return None
+        out[info.filename[:-4]] = array
+    return out
+
+
+def _npy(member: memoryview) -> np.ndarray | None:
+    """A ``.npy`` member's array (a view), None for a header :data:`_NPY_HEADER` does not match."""
+    if member[:6] != b"\x93NUMPY" or member[6] not in (1, 2, 3):
+        return None
+    length_at, length_format = (8, "<H") if member[6] == 1 else (8, "<I")
+    header_start = length_at + struct.calcsize(length_format)
+    (header_len,) = struct.unpack_from(length_format, member, length_at)
+    match = _NPY_HEADER.fullmatch(bytes(member[header_start:header_start + header_len]))
+    if match is None:
+        return None
+    dtype = np.dtype(match.group(1).decode("ascii"))
+    shape = tuple(int(n) for n in match.group(3).split(b",") if n.strip())
+    count = math.prod(shape)
+    body = member[header_start + header_len:]
+    if dtype.hasobject or len(body) != count * dtype.itemsize:
+        raise ValueError(f"a member holds {len(body)} bytes of data for {dtype} {shape}")
+    flat = np.frombuffer(body, dtype=dtype, count=count)
+    # Fortran order as np.load gives it: the reversed shape, transposed.
+    return flat.reshape(shape[::-1]).transpose() if match.group(2) == b"True" else flat.reshape(shape)
 
 
 def _check(arrays: dict[str, np.ndarray]) -> None:

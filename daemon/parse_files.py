@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from motionwords.daemon import parse_cache
+from motionwords.daemon.build_file_hashes import FileHashes, stable_stat
 from motionwords.daemon.config import BuildConfig
 from motionwords.daemon.engine.features import relational_features, resample
 from motionwords.daemon.engine.root_smoothing import smooth_frames, smooth_root_motion
@@ -41,6 +42,7 @@ from motionwords.protocol.safe_files import read_regular
 __all__ = [
     "CACHE_VERSION", "FEATURE_CACHE_VERSION", "FIT_ONLY_SETTINGS", "MAX_ANALYSIS_FRAMES", "default_cache_dir",
     "parse_batch", "read_cached", "naming_file", "clip_features", "feature_settings", "featurise_batch",
+    "featurise_cached", "worker_cache_dir",
 ]
 
 #: Bump when the reader, FK or rig mapping change what a cached clip holds.
@@ -52,7 +54,8 @@ FEATURE_CACHE_VERSION = 1
 #: :func:`feature_settings`, so a new setting can only make the cache miss, never serve stale rows.
 FIT_ONLY_SETTINGS = frozenset({
     "n_words", "scaling", "root_weight", "limb_words", "limb_vocab_weight", "root_words", "root_vocab_weight",
-    "soft_words", "soft_width", "seed", "max_fit_frames", "kmeans_n_init", "minibatch_above_frames",
+    "soft_words", "soft_width", "seed", "max_fit_frames", "kmeans_n_init", "kmeans_init_frames",
+    "kmeans_max_iter", "minibatch_above_frames",
     "stop_share", "doc_tf", "segment_window_s", "segment_hop_s", "n_jobs", "strict", "cache_dir",
 })
 #: Modules whose code computes the cached features and poses: their source is hashed into
@@ -76,8 +79,14 @@ def default_cache_dir() -> Path:
 # --------------------------------------------------------------------------- parse
 
 def _cache_key(sha: str, config: BuildConfig) -> str:
-    settings = json.dumps({"v": CACHE_VERSION, "map": config.joint_map, "up": config.up}, sort_keys=True)
-    return f"{sha[:32]}-{hashlib.sha256(settings.encode()).hexdigest()[:12]}"
+    return f"{sha[:32]}-{_settings_key(json.dumps(config.joint_map, sort_keys=True), config.up)}"
+
+
+@functools.lru_cache(maxsize=64)
+def _settings_key(joint_map: str, up: str) -> str:
+    """The cache key's settings part (computed once per settings, not once per file)."""
+    settings = json.dumps({"v": CACHE_VERSION, "map": json.loads(joint_map), "up": up}, sort_keys=True)
+    return hashlib.sha256(settings.encode()).hexdigest()[:12]
 
 
 def _parse_one(path: str, config: BuildConfig, cache_dir: str | None) -> dict[str, Any]:
@@ -95,13 +104,17 @@ def _parse_one(path: str, config: BuildConfig, cache_dir: str | None) -> dict[st
 
 def _read_or_parse(path: str, config: BuildConfig, cache_dir: str | None) -> dict[str, Any]:
     """:func:`_parse_one` without writing the entry: ``cache`` names it ("" without a cache)."""
+    taken_ns = time.time_ns()
+    before = os.stat(path)
     data = read_regular(path, MAX_BVH_BYTES)
     sha = hashlib.sha256(data).hexdigest()
+    stat = stable_stat(before, path, taken_ns)  # for build_file_hashes.py: this stat is that of these bytes
     cache_file = Path(cache_dir) / f"{_cache_key(sha, config)}.npz" if cache_dir else None
     if cache_file is not None:
         cached = parse_cache.read_entry(cache_file)
         if cached is not None:
-            return {"file": path, "sha256": sha, "cache": str(cache_file), "arrays": cached, "cached": True}
+            return {"file": path, "sha256": sha, "stat": stat, "cache": str(cache_file), "arrays": cached,
+                    "cached": True}
     if data.isascii():  # every BVH file seen so far: parsed as bytes, no decode and re-encode
         motion = parse_bvh_bytes(data, path=path)
     else:
@@ -122,7 +135,8 @@ def _read_or_parse(path: str, config: BuildConfig, cache_dir: str | None) -> dic
         "up": np.str_(up),
         "n_source_frames": np.int64(motion.n_frames),
     }
-    return {"file": path, "sha256": sha, "cache": str(cache_file or ""), "arrays": arrays, "cached": False}
+    return {"file": path, "sha256": sha, "stat": stat, "cache": str(cache_file or ""), "arrays": arrays,
+            "cached": False}
 
 
 def parse_batch(paths: list[str], config: BuildConfig, cache_dir: str | None) -> list[dict[str, Any]]:
@@ -202,15 +216,15 @@ def featurise_batch(paths: list[str], config: BuildConfig, cache_dir: str | None
     Returns
     -------
     list of dict
-        Per file: ``file``, ``sha256``, ``cached`` (positions from the cache),
+        Per file: ``file``, ``sha256``, ``stat`` (the file's stat key, unchanged across the
+        read that hashed it, or None: ``build_file_hashes.py``), ``cached`` (positions from the cache),
         ``features_cached`` (features and poses too), ``arrays`` (``frame_time_s``, ``rig``,
         ``up``, ``n_source_frames``), ``features`` float32 (n_frames, 41) at
         ``config.rate_hz``, ``poses`` (or None) and ``seconds`` (``parse``: read, hash and
         parse or cache read; ``features``: features and poses, and the entry's write; this
         worker's wall time); or ``file`` and ``error`` (a message) for a file that failed.
     """
-    if cache_dir is not None and not config.cache_dir:
-        cache_dir = str(default_cache_dir() / "clips")
+    cache_dir = worker_cache_dir(config, cache_dir)
     settings = feature_settings(config)
     out = []
     for path in paths:
@@ -232,11 +246,56 @@ def featurise_batch(paths: list[str], config: BuildConfig, cache_dir: str | None
                 **{k: arrays[k] for k in parse_cache.ENTRY_KEYS}, "features": features,
                 "poses": np.zeros((0, 15, 3), np.float16) if poses is None else poses,
                 "feature_settings": np.str_(settings)})
-        meta = {k: arrays[k] for k in parse_cache.ENTRY_KEYS if k != "positions"}
-        out.append({"file": r["file"], "sha256": r["sha256"], "cached": r["cached"], "features_cached": reuse,
-                    "arrays": meta, "features": features, "poses": poses,
-                    "seconds": {"parse": t_parsed - t_start, "features": time.perf_counter() - t_parsed}})
+        out.append(_result(r, features, poses, reuse, t_parsed - t_start, time.perf_counter() - t_parsed))
     return out
+
+
+def worker_cache_dir(config: BuildConfig, cache_dir: str | None) -> str | None:
+    """The parse cache folder a task uses: the client's, or with ``build.cache_dir = ""`` this machine's default."""
+    return str(default_cache_dir() / "clips") if cache_dir is not None and not config.cache_dir else cache_dir
+
+
+def featurise_cached(path: str, config: BuildConfig, cache_dir: str | None, settings: str,
+                     hashes: FileHashes | None = None) -> dict[str, Any] | None:
+    """:func:`featurise_batch`'s result for ``path`` when its cache entry holds the features of ``settings``, else None.
+
+    ``settings`` is :func:`feature_settings` of ``config``. Nothing is parsed or written: a
+    file that cannot be read, an absent or damaged entry (deleted, as every read does) or
+    one with other feature settings is None, for :func:`featurise_batch` to do. ``hashes``:
+    the files' known SHA-256s (``build_file_hashes.py``; an unchanged file is not read), and
+    where this one's is recorded when it is read.
+    """
+    cache_dir = worker_cache_dir(config, cache_dir)
+    if cache_dir is None:
+        return None
+    t_start = time.perf_counter()
+    sha = hashes.known(path) if hashes is not None else None
+    if sha is None:
+        try:
+            taken_ns = time.time_ns()
+            before = os.stat(path)
+            data = read_regular(path, MAX_BVH_BYTES)
+        except OSError:
+            return None
+        sha = hashlib.sha256(data).hexdigest()
+        if hashes is not None:
+            hashes.record(path, stable_stat(before, path, taken_ns), sha)
+    arrays = parse_cache.read_entry(Path(cache_dir) / f"{_cache_key(sha, config)}.npz")
+    t_parsed = time.perf_counter()
+    if arrays is None or str(arrays.get("feature_settings", "")) != settings:
+        return None
+    features, poses = _cached_rows(arrays, config)
+    return _result({"file": path, "sha256": sha, "cached": True, "arrays": arrays}, features, poses, True,
+                   t_parsed - t_start, time.perf_counter() - t_parsed)
+
+
+def _result(r: dict[str, Any], features: np.ndarray, poses: np.ndarray | None, reuse: bool, parse_s: float,
+            features_s: float) -> dict[str, Any]:
+    """One file's entry of :func:`featurise_batch`'s list."""
+    meta = {k: r["arrays"][k] for k in parse_cache.ENTRY_KEYS if k != "positions"}
+    return {"file": r["file"], "sha256": r["sha256"], "stat": r.get("stat"), "cached": r["cached"],
+            "features_cached": reuse, "arrays": meta, "features": features, "poses": poses,
+            "seconds": {"parse": parse_s, "features": features_s}}
 
 
 def _feature_rows(arrays: dict[str, Any], config: BuildConfig) -> tuple[np.ndarray, np.ndarray | None]:

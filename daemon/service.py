@@ -3,8 +3,9 @@
 The walk of one frame, each module once:
   service (poll, receive) -> protocol.wire.decode_frame (bytes -> Frame, every check)
   -> stream_table.StreamTable.handle_many (stream rules) -> streams.StreamPipeline.advance
-  (rig map, Y-up, engine.stream_features resampling) -> streams.feature_rows (the group's rows)
-  -> StreamPipeline.complete (words, window, scores, top-K, matcher) -> service.publish (PUB, OSC).
+  (rig map, Y-up, engine.stream_features resampling) -> live_batch.run_work (the group's rows,
+  words and windows; the due windows' top clips in one engine.live_top pass; ranks and matcher
+  events in frame order) -> service.publish (PUB, OSC; the group's skeletons at once).
 
 Every message gets its own ``try``: a ``ProtocolError`` is counted by reason (rate-limited
 warning) and dropped, anything else logged with its traceback, counted as ``internal`` and
@@ -26,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import zmq
+from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]  # (a scikit-learn dependency)
 
 from motionwords.daemon import security
 from motionwords.daemon.config import Config
@@ -60,7 +62,9 @@ FRAMES_PER_GROUP = 16
 #: Frames taken in one turn past which the loop counts as behind its senders (16 frames of
 #: each of 16 streams, ~0.13 s of them at 120 Hz): ranking frames then stop closing their
 #: group early. Far above a normal turn, so that a short stall of the machine does not
-#: lengthen the latency of the rankings that follow it.
+#: lengthen the latency of the rankings that follow it. A turn that took all of
+#: ``service.max_batch`` left frames in the socket: the next turn is behind from its first
+#: frame (a ranking alone in its group costs about twice its share of a full group).
 BEHIND_FRAMES = 256
 #: The flags of a result's topic part (an enum once, not an enum operation per message).
 _SEND_MORE = zmq.SNDMORE | zmq.NOBLOCK
@@ -101,6 +105,8 @@ class Service:
         self.last_reload: dict[str, Any] | None = None
         self._commands = ControlCommands(self)
         self._last_warn: dict[str, float] = {}
+        # Inputs ("frames", "OSC", "VMC") whose last turn took service.max_batch: behind from the next turn's start.
+        self._behind: set[str] = set()
         #: SPEC 4.6 `last_drops`: why the latest message of each reason was dropped.
         self.last_drops: dict[str, str] = {}
         self._osc_in: socket.socket | None = None
@@ -148,7 +154,12 @@ class Service:
                      self.endpoints.get("results"), self.endpoints.get("control"), self.endpoints.get("osc", "off"))
             if ready is not None:
                 ready.set()
-            self._loop()
+            # BLAS on one thread: the loop's products are a few hundred rows at most, and
+            # OpenBLAS's threads waiting for a core cost far more than they give when the
+            # daemon shares the machine (a 256-row group took 18 ms under load). Thread
+            # counts split rows, not sums: the same bits.
+            with threadpool_limits(limits=1, user_api="blas"):
+                self._loop()
             self.publish(Outputs(events=self.table.close_all()))
         finally:
             self.close()
@@ -192,6 +203,8 @@ class Service:
         # BEHIND_FRAMES the loop is behind, frames wait in the socket anyway, and full
         # groups are what catches up.
         group: list[tuple[Frame, float]] = []
+        behind = 0 if "frames" in self._behind else BEHIND_FRAMES
+        self._behind.discard("frames")
         for n_taken in range(self.config.service.max_batch):
             try:
                 parts = self.frames.recv_multipart(zmq.NOBLOCK)
@@ -201,7 +214,7 @@ class Service:
             self.frames_in += 1
             try:
                 frame = wire.decode_frame(parts, self.limits)  # wrong_message_type for anything but a frame
-                ranks = n_taken < BEHIND_FRAMES and self.table.ranks_due(frame)
+                ranks = n_taken < behind and self.table.ranks_due(frame)
             except Exception as exc:  # noqa: BLE001 - counted and dropped: one bad message never stops the loop
                 self._count_error(exc)
                 continue
@@ -209,6 +222,8 @@ class Service:
             if ranks or len(group) >= FRAMES_PER_GROUP:
                 self._handle_frames(group)
                 group = []
+        else:
+            self._behind.add("frames")  # max_batch taken: frames are waiting
         if group:
             self._handle_frames(group)
 
@@ -231,6 +246,8 @@ class Service:
         """Up to ``service.max_batch`` datagrams of an OSC or VMC socket, each read in its own ``try``; their
         frames go to the table in groups as in _drain_frames. frames_in: each frame, or 1 per refused datagram."""
         group: list[tuple[Frame, float]] = []
+        behind = 0 if kind in self._behind else BEHIND_FRAMES
+        self._behind.discard(kind)
         for n_taken in range(self.config.service.max_batch):
             try:
                 data, sender = sock.recvfrom(65_536)
@@ -246,7 +263,7 @@ class Service:
                 continue
             try:
                 frames = read(data, sender, received)
-                ranks = n_taken < BEHIND_FRAMES and any(self.table.ranks_due(f) for f in frames)
+                ranks = n_taken < behind and any(self.table.ranks_due(f) for f in frames)
             except Exception as exc:  # noqa: BLE001 - counted and dropped (SPEC 6: as one message)
                 self.frames_in += 1
                 self._count_error(exc)
@@ -256,6 +273,8 @@ class Service:
             if ranks or len(group) >= FRAMES_PER_GROUP:
                 self._handle_frames(group)
                 group = []
+        else:
+            self._behind.add(kind)
         if group:
             self._handle_frames(group)
 
@@ -319,12 +338,12 @@ class Service:
             except Exception as exc:  # noqa: BLE001
                 self._count_error(exc)
         if self.config.service.skeleton_topic:
-            for stream in dict.fromkeys(streams):
-                slot = self.table.streams.get(stream)
+            made, errors = self.table.take_skeletons(streams)  # the group's at once, each pose failing alone
+            for error in errors:
+                self._count_error(error)
+            for skeleton in made:
                 try:
-                    skeleton = slot.pipeline.take_skeleton() if slot is not None else None
-                    if skeleton is not None:
-                        self._send(wire.encode(skeleton))
+                    self._send(wire.encode(skeleton))
                 except Exception as exc:  # noqa: BLE001
                     self._count_error(exc)
 

@@ -6,8 +6,9 @@ candidates first, established after a few frames, within ``limits.max_streams``)
 its joints (declared skeletons), applies the per-stream rules (rate limit, sequence and
 time order, restarts, rate and rig changes, idle eviction) in one record per stream
 (:class:`StreamState`) and counts what it noticed, then hands the frame to the stream's
-pipeline. :meth:`StreamTable.handle_many` does a group of frames with their feature rows
-computed as one batch, with the very bits one frame at a time gives. Nothing here opens a
+pipeline. :meth:`StreamTable.handle_many` does a group of frames in two passes: the rules
+and the resampling here, frame by frame; the rest batched across the group's streams
+(``live_batch.run_work``), with the very outputs one frame at a time gives. Nothing here opens a
 socket: the service loop feeds it and publishes what it returns, and the offline tagger
 feeds the very same table frame by frame.
 """
@@ -18,19 +19,16 @@ import itertools
 import logging
 from collections import Counter
 from collections.abc import Iterable
-from dataclasses import dataclass
-from operator import attrgetter
-
-import numpy as np
-from numpy.typing import NDArray
 
 from motionwords.daemon.config import Config
+from motionwords.daemon.live_batch import CompleteWork, FlushWork, ResetWork, Work, run_work
 from motionwords.daemon.live_rules import StreamState, burst_tokens
+from motionwords.daemon.live_skeletons import skeletons
 from motionwords.daemon.loaded_index import Engine
-from motionwords.daemon.streams import LiveParams, Outputs, Step, StreamPipeline, Words, feature_rows, step_words
+from motionwords.daemon.streams import LiveParams, Outputs, StreamPipeline
 from motionwords.protocol import rigs
 from motionwords.protocol.errors import InvalidFrame, LimitExceeded, ProtocolError, RigError
-from motionwords.protocol.messages import Event, Frame
+from motionwords.protocol.messages import Event, Frame, Skeleton
 
 __all__ = ["StreamTable", "StreamState", "DROP_REASONS", "COUNTS", "MAX_TIME_S"]
 
@@ -50,32 +48,6 @@ MAX_TIME_S = 2.0**32
 CANDIDATE_GRACE_S = 0.5
 #: Candidate streams kept beside the established ones, per ``limits.max_streams``.
 CANDIDATES_PER_STREAM = 2
-
-
-# StreamTable.handle_many's queued work, frame number ``n`` first: a match to end at ``t_s``,
-# a window and matcher to reset, a step to complete (its rows and words set by the batch).
-@dataclass(slots=True)
-class _Flush:
-    n: int
-    pipeline: StreamPipeline
-    t_s: float
-
-
-@dataclass(slots=True)
-class _Reset:
-    n: int
-    pipeline: StreamPipeline
-
-
-@dataclass(slots=True)
-class _Complete:
-    n: int
-    step: Step
-    rows: NDArray[np.float32] | None = None  # once the batch made them
-    words: Words | None = None  # once the batch assigned them
-
-
-_Work = _Flush | _Reset | _Complete
 
 
 class StreamTable:
@@ -115,9 +87,10 @@ class StreamTable:
 
         Same state, outputs (in the same order) and refusals as :meth:`handle` on each in
         turn. Two passes: every frame's checks, rig map and resampling in arrival order,
-        queueing its work (match flushes, resets, steps); then the feature rows and the
-        words of every step, each in one batch (:meth:`_batch`: their fixed numpy cost is
-        paid once a group), and the queue in order (windows, ranks, events).
+        queueing its work (match flushes, resets, steps); then the queue, batched across
+        the group's streams (``live_batch.run_work``: feature rows, words and the due
+        windows' top clips each in one batch, whose fixed numpy cost is paid once a group;
+        windows, ranks and events in frame order).
 
         Returns
         -------
@@ -126,7 +99,7 @@ class StreamTable:
             What :meth:`handle` would have raised for each frame it refused (ProtocolError)
             or failed on (anything else, a bug), one per such frame; they produce no output.
         """
-        work: list[_Work] = []
+        work: list[Work] = []
         errors: list[Exception] = []
         failed: set[int] = set()
         for n, (frame, received_s) in enumerate(frames):
@@ -135,63 +108,23 @@ class StreamTable:
             except Exception as exc:  # noqa: BLE001 - handed back per frame, as handle() raises it
                 errors.append(exc)
                 failed.add(n)
-        self._batch([w for w in work if isinstance(w, _Complete)])
-        out = Outputs()
-        for n, items in itertools.groupby(work, key=attrgetter("n")):
-            try:
-                done = self._run(items, keep_flushed=n not in failed)
-            except Exception as exc:  # noqa: BLE001 - as handle() would raise it: the frame's output goes
-                if n not in failed:  # one error per frame
-                    errors.append(exc)
-                continue
-            if done is not None:
-                out.extend(done)
+        out, run_errors = run_work(work, failed)
+        errors.extend(run_errors)
         return out, errors
 
-    @staticmethod
-    def _batch(completes: list[_Complete]) -> None:
-        """The feature rows, then the words, of every queued step, each as one batch.
+    def take_skeletons(self, streams: Iterable[str]) -> tuple[list[Skeleton], list[Exception]]:
+        """The newest grid pose of each of ``streams`` (each once) since the last call, as Skeletons.
 
-        A bug in a batch leaves the steps without them: each makes its own in :meth:`_run`.
+        ``StreamPipeline.take_skeleton`` of each, made together (``live_skeletons.skeletons``);
+        the errors of the poses that failed, each costing only its own skeleton.
         """
-        if not completes:
-            return
-        steps = [w.step for w in completes]
-        try:
-            rows = feature_rows(steps)
-        except Exception:  # noqa: BLE001 - redone per step in _run
-            return
-        for w, r in zip(completes, rows):
-            w.rows = r
-        try:
-            words = step_words(steps, rows)
-        except Exception:  # noqa: BLE001 - redone per step in _run
-            return
-        for w, assigned in zip(completes, words):
-            w.words = assigned
-
-    @staticmethod
-    def _run(items: Iterable[_Work], keep_flushed: bool) -> Outputs | None:
-        """One frame's queued work, in order; its outputs (None when it has none)."""
-        out = None
-        for w in items:
-            if isinstance(w, _Flush):
-                events = w.pipeline.flush(w.t_s)
-                # A frame refused after its stream's match was ended (an unmappable rig
-                # change): the match stays ended, its events go with the frame.
-                if keep_flushed and events:
-                    out = out or Outputs()
-                    out.events.extend(events)
-            elif isinstance(w, _Reset):
-                w.pipeline.reset_scoring()
-            else:
-                step = w.step
-                done = (step.pipeline.complete(step, step.rows()) if w.rows is None
-                        else step.pipeline.complete(step, w.rows, w.words))
-                if done is not None:
-                    out = out or Outputs()
-                    out.extend(done)
-        return out
+        poses = []
+        for stream in dict.fromkeys(streams):
+            slot = self.streams.get(stream)
+            pose = slot.pipeline.take_pose() if slot is not None else None
+            if pose is not None:
+                poses.append(pose)
+        return skeletons(poses)
 
     def ranks_due(self, frame: Frame) -> bool:
         """Whether handling ``frame`` now would most likely publish a ranking.
@@ -203,7 +136,7 @@ class StreamTable:
         slot = self.streams.get(frame.stream)
         return slot is not None and abs(frame.t) <= MAX_TIME_S and slot.pipeline.ranks_due(frame.t)
 
-    def _route(self, n: int, frame: Frame, received_s: float, work: list[_Work]) -> None:
+    def _route(self, n: int, frame: Frame, received_s: float, work: list[Work]) -> None:
         """First pass of :meth:`handle_many` for frame number ``n``: checks and state, queueing into ``work``."""
         slot = self.streams.get(frame.stream)
         try:
@@ -223,9 +156,9 @@ class StreamTable:
                     # The new rig is refused and the stream goes on with the old one: its match
                     # ends at its last accepted frame, so its clock stays the stream's (a later
                     # frame between the two times is accepted and must not go back in time).
-                    work.append(_Flush(n, old.pipeline, frame.t if old.last_t is None else old.last_t))
+                    work.append(FlushWork(n, old.pipeline, frame.t if old.last_t is None else old.last_t))
                     raise
-                work.append(_Flush(n, old.pipeline, frame.t))
+                work.append(FlushWork(n, old.pipeline, frame.t))
             slot.pipeline.check_pose(frame)
             self._check(n, slot, frame, received_s, work)
         except ProtocolError:
@@ -236,7 +169,7 @@ class StreamTable:
             self._establish(slot, frame)
         step = slot.pipeline.advance(frame, received_s)
         if step is not None:
-            work.append(_Complete(n, step))
+            work.append(CompleteWork(n, step))
 
     def _joints_of(self, frame: Frame) -> tuple[str, ...]:
         if frame.joints is not None:
@@ -320,23 +253,23 @@ class StreamTable:
         log.info("stream '%s' opened: %d joints, rig %s", frame.stream, len(joints), pipeline.mapping.scheme)
         return slot
 
-    def _check(self, n: int, slot: StreamState, frame: Frame, received_s: float, work: list[_Work]) -> None:
+    def _check(self, n: int, slot: StreamState, frame: Frame, received_s: float, work: list[Work]) -> None:
         """The per-stream rules for frame ``n`` (:meth:`StreamState.accept`); queues the resets they ask for."""
         reset_t = slot.accept(frame, received_s, self.config.streams, self.counts)
         if reset_t is not None:
             self._queue_reset(n, slot.pipeline, reset_t, work)
 
     @staticmethod
-    def _queue_reset(n: int, p: StreamPipeline, t_s: float, work: list[_Work]) -> None:
+    def _queue_reset(n: int, p: StreamPipeline, t_s: float, work: list[Work]) -> None:
         """End the match at ``t_s`` and forget the motion: ``p.flush(t_s); p.reset()``, queued.
 
         The grid restarts now (the frames after this one are resampled in the first
         pass); the match flush and the window and matcher resets wait for the steps
         queued before them.
         """
-        work.append(_Flush(n, p, t_s))
+        work.append(FlushWork(n, p, t_s))
         p.reset_grid()
-        work.append(_Reset(n, p))
+        work.append(ResetWork(n, p))
 
     # -- housekeeping ---------------------------------------------------------
     def evict_idle(self, now_s: float) -> list[Event]:

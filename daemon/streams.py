@@ -26,19 +26,17 @@ from motionwords.daemon.engine.features import N_JOINTS
 from motionwords.daemon.engine.matching import Matcher, MatchEvent, MatchParams, candidates_from_top
 from motionwords.daemon.engine.order_live import LiveOrder, rerank_top
 from motionwords.daemon.engine.root_smoothing import RootSmoother
+from motionwords.daemon.engine.scoring_tables import TopK
 from motionwords.daemon.engine.stream_features import GridStep, StreamFeaturizer, finish_many
 from motionwords.daemon.engine.window import WindowScorer
+from motionwords.daemon.live_ranking import rank_entries
+from motionwords.daemon.live_skeletons import Pose, skeletons
 from motionwords.daemon.loaded_index import Engine
 from motionwords.protocol import rigs
 from motionwords.protocol.errors import InvalidFrame
-from motionwords.protocol.messages import Event, Frame, Rank, RankEntry, Skeleton
-from motionwords.protocol.rigs import CANONICAL_JOINTS
+from motionwords.protocol.messages import Event, Frame, Rank, Skeleton
 
 __all__ = ["LiveParams", "StreamPipeline", "Step", "Outputs", "feature_rows", "step_words"]
-
-#: (shoulder, elbow) of the left and right arms: the upper arms whose mean length is the body size.
-_UPPER_ARMS = tuple((CANONICAL_JOINTS.index(f"{side}_shoulder"), CANONICAL_JOINTS.index(f"{side}_elbow"))
-                    for side in ("l", "r"))
 
 #: Candidates handed to the matcher: more than top-K, so an active motion that slips to
 #: rank K+1 is still seen with its real score instead of 0.
@@ -146,22 +144,6 @@ def step_words(steps: list[Step], rows: list[NDArray[np.float32]]) -> list[Words
     return out  # type: ignore[return-value]  # every index was filled
 
 
-def _body_size(pos: NDArray[np.float64]) -> float:
-    """``poses.body_size(pos[None])[0]`` for one pose (15, 3), in scalar arithmetic: the same bits.
-
-    numpy sums the three squares left to right and the mean is (left + right) / 2; Python
-    floats do the very same IEEE operations, without the fancy indexing per pose.
-    """
-    (ls, le), (rs, re) = _UPPER_ARMS
-    rows = pos[[ls, le, rs, re]].tolist()
-    (ax, ay, az), (bx, by, bz), (cx, cy, cz), (dx, dy, dz) = rows
-    x, y, z = ax - bx, ay - by, az - bz
-    left = math.sqrt(x * x + y * y + z * z)
-    x, y, z = cx - dx, cy - dy, cz - dz
-    right = math.sqrt(x * x + y * y + z * z)
-    return (left + right) / 2.0
-
-
 class StreamPipeline:
     """One performer's live state: rig mapping, featurizer, window scorer and matcher.
 
@@ -225,6 +207,13 @@ class StreamPipeline:
         flat, signs = rigs.canonical_take(self.mapping.indices, up)
         return flat.reshape(N_JOINTS, 3), signs
 
+    def _canonical(self, positions: NDArray[np.float32]) -> NDArray[np.float64]:
+        # One gather into (15, 3), then float64 once (times the signs: exact, +-1): the
+        # featurizer computes in float64 and keeps this array.
+        assert self._take is not None  # known before the first frame is advanced
+        picked = positions.take(self._take)
+        return picked.astype(np.float64) if self._signs is None else picked * self._signs
+
     def check_pose(self, frame: Frame) -> None:
         """Refuse a frame whose pose gives no up axis to detect (InvalidFrame ``degenerate_pose``).
 
@@ -273,10 +262,18 @@ class StreamPipeline:
         Separate so that a batch can restart the grid while the steps queued before it
         are still to be completed.
         """
+        self.reset_window()
+        self.reset_match()
+
+    def reset_window(self) -> None:
+        """The window half of :meth:`reset_scoring` (window, scores, order), for a batch's first pass."""
         self.scorer.reset()
-        self.matcher.reset()
         if self.order is not None:
             self.order.reset()
+
+    def reset_match(self) -> None:
+        """The matcher half of :meth:`reset_scoring`."""
+        self.matcher.reset()
 
     def ranks_due(self, t_s: float) -> bool:
         """Whether a frame at ``t_s`` would most likely complete a ranking (a peek; nothing changes)."""
@@ -294,11 +291,8 @@ class StreamPipeline:
             if self.up is None:
                 self.up = rigs.detect_up_axis(frame.positions[self.mapping.indices][None])
             self._take, self._signs = self._gather(self.up)
-        # One gather into (15, 3), then float64 once (times the signs: exact, +-1): the
-        # featurizer computes in float64 and keeps this array.
-        picked = frame.positions.take(self._take)
-        canonical = picked.astype(np.float64) if self._signs is None else picked * self._signs
-        grid = self.featurizer.advance(canonical, frame.t)
+        # The canonical pose only when the grid reads it (advance_lazy: most frames need none).
+        grid = self.featurizer.advance_lazy(frame.positions, frame.t, self._canonical)
         if grid is None:
             return None
         # The newest grid pose, for the skeleton topic (take_skeleton): kept, not copied.
@@ -312,38 +306,44 @@ class StreamPipeline:
         their words when known (:func:`step_words`; None assigns here); steps are completed
         in the order :meth:`advance` made them. None when no hop is due.
         """
+        return self.rank(step) if self.push(rows, assigned) else None
+
+    def push(self, rows: NDArray[np.float32], assigned: Words | None = None) -> bool:
+        """The first part of :meth:`complete`: a step's words into the window; whether a ranking is due
+        (it counts as published: :meth:`rank` makes it now, or later from :meth:`ranking_input` taken now)."""
         words, weights = self.engine.assigner.assign(rows) if assigned is None else assigned
         self.scorer.push_trusted(words, weights)
         if self.order is not None:
             self.order.push(rows)
         if not self.scorer.due():
-            return None
+            return False
         self.scorer.clear_due()
-        return self._rank(step)
+        return True
 
-    def _rank(self, step: Step) -> Outputs:
+    @property
+    def n_candidates(self) -> int:
+        """Clips a ranking takes from the window (``top_k`` and the matcher's candidates)."""
+        return min(max(self.params.top_k, N_MATCH_CANDIDATES), self.engine.n_clips)
+
+    def ranking_input(self, out: NDArray[np.float64]) -> tuple[float | None, int]:
+        """What a ranking reads now (``WindowScorer.ranking_input(out)``, words held), for ``live_top.top_many``."""
+        return self.scorer.ranking_input(out), self.scorer.window.n_filled
+
+    def rank(self, step: Step, cosine: TopK | None = None, n_filled: int | None = None) -> Outputs:
+        """The second part of :meth:`complete`: a due step's ranking and events; ``cosine`` the window's top
+        ``n_candidates`` clips and ``n_filled`` its words when a batch made them (None: the window now)."""
         engine, top_k = self.engine, self.params.top_k
-        top = cosine = self.scorer.top(min(max(top_k, N_MATCH_CANDIDATES), engine.n_clips))
+        if cosine is None:
+            cosine = self.scorer.top(self.n_candidates)
+            n_filled = self.scorer.window.n_filled
+        assert n_filled is not None  # given with cosine
+        top = cosine
         if self.order is not None:
             top = rerank_top(self.order, top, engine.tables.doc_start_s, engine.tables.doc_end_s, engine.rate_hz)
-        scores = [min(max(score, 0.0), 1.0) for score in top.scores.tolist()]
-        clips = top.clips.tolist()
-        starts, ends = engine.tables.doc_start_s, engine.tables.doc_end_s
-        entries: list[RankEntry] = []
-        for clip, score, doc in zip(clips[:top_k], scores, top.docs.tolist()):
-            start_s = float(starts[doc]) if doc >= 0 and starts is not None else 0.0
-            end_s = float(ends[doc]) if doc >= 0 and ends is not None else 0.0
-            duration_s = engine.clip_durations_s[clip]
-            if duration_s is not None:
-                # SPEC 4.2: start_s <= end_s <= clip_duration_s; the float32 span tables,
-                # widened, can overshoot the float64 duration by their rounding.
-                start_s, end_s = min(start_s, duration_s), min(end_s, duration_s)
-            # RankEntry.fast / Rank.fast: the daemon's own values skip the checks they would pass.
-            entries.append(RankEntry.fast(clip, engine.clip_names[clip], engine.clip_labels[clip], score,
-                                          start_s, end_s, duration_s))
+        clips, scores, entries = rank_entries(engine, top, top_k)
         # Until the window holds event_min_fill of its words the matcher sees no candidate:
         # rankings go out early, but a start on a second of motion is too often wrong.
-        frame, n_filled = step.frame, self.scorer.window.n_filled
+        frame = step.frame
         # rerank.live_events: the events follow the re-ordered clips or the cosine's (scores stay in place).
         follow = clips if self.order is None else self.order.events_top(cosine, top).clips.tolist()
         candidates = (candidates_from_top(follow, scores, engine.clip_names, engine.clip_labels)
@@ -351,7 +351,7 @@ class StreamPipeline:
         events = self._events(self.matcher.update(frame.t, candidates))
         latency_ms = (time.monotonic() - step.received_s) * 1000.0
         # The seconds the window actually holds (a third of window_s while it fills).
-        rank = Rank.fast(self.stream, frame.seq, frame.t, latency_ms, tuple(entries), n_filled / engine.rate_hz)
+        rank = Rank.fast(self.stream, frame.seq, frame.t, latency_ms, entries, n_filled / engine.rate_hz)
         return Outputs([rank], events)
 
     def take_skeleton(self) -> Skeleton | None:
@@ -359,18 +359,22 @@ class StreamPipeline:
 
         Canonical joints, Y-up, divided by the pose's body size (mean humerus length, as the
         features measure it); ``t`` is the grid time, ``seq`` the frame that completed it.
-        The service publishes it on ``skeleton/<stream>`` when ``service.skeleton_topic`` is on.
+        The service publishes it on ``skeleton/<stream>`` when ``service.skeleton_topic`` is on
+        (a group's at once: :meth:`take_pose`, ``live_skeletons.skeletons``).
         """
+        pose = self.take_pose()
+        made, errors = skeletons([pose]) if pose is not None else ([], [])
+        if errors:
+            raise errors[0]
+        return made[0] if made else None
+
+    def take_pose(self) -> Pose | None:
+        """The newest grid pose since the last call, (stream, seq, t, float64 (15, 3)), or None."""
         if self._pose is None:
             return None
         seq, t, pos = self._pose
         self._pose = None
-        size = _body_size(pos)
-        if not size > 0.0:  # a collapsed pose: nothing to scale by
-            return None
-        scaled = (pos / size).astype(np.float32)
-        scaled.flags.writeable = False  # ours alone: Skeleton.fast keeps it rather than copy it
-        return Skeleton.fast(self.stream, seq, t, scaled, size)
+        return self.stream, seq, t, pos
 
     def flush(self, t_s: float) -> list[Event]:
         """End an active match (the stream stops or is evicted)."""

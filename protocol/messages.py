@@ -16,6 +16,7 @@ already in their checked form and run them for anything else: the same message o
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -347,11 +348,24 @@ class Skeleton:
         int and floats in range. Anything else takes the checking constructor, so the
         skeleton, or the error, is always the one ``Skeleton(...)`` gives.
         """
+        return cls._fast(stream, seq, t, positions, body_size, finite=False)
+
+    @classmethod
+    def fast_many(cls, streams: Sequence[str], seqs: Sequence[int], ts: Sequence[float],
+                  positions: NDArray[np.float32], body_sizes: Sequence[float | None]) -> list[Skeleton]:
+        """``Skeleton.fast`` of each pose of a read-only float32 (n, 15, 3) stack (views; finite checked once)."""
+        finite = bool(type(positions) is np.ndarray and positions.dtype == _FLOAT32 and positions.ndim == 3
+                      and not positions.flags.writeable and np.isfinite(positions).all())
+        return [cls._fast(*args, finite=finite) for args in zip(streams, seqs, ts, positions, body_sizes)]
+
+    @classmethod
+    def _fast(cls, stream: str, seq: int, t: float, positions: NDArray[np.float32], body_size: float | None,
+              finite: bool) -> Skeleton:  # finite: positions known finite (else checked here)
         if (type(seq) is int and 0 <= seq < _FAST_INT_LIMIT and type(t) is float and -_INF < t < _INF
                 and (body_size is None or (type(body_size) is float and 0.0 < body_size < _INF))
                 and type(positions) is np.ndarray and positions.dtype == _FLOAT32
                 and positions.shape == _POSE_SHAPE and not positions.flags.writeable
-                and np.isfinite(positions).all()):
+                and (finite or np.isfinite(positions).all())):
             skeleton = object.__new__(cls)
             for key, value in zip(_SKELETON_FIELDS, (check_stream("Skeleton", stream), seq, t, positions,
                                                      body_size)):

@@ -2,12 +2,14 @@
 
 The one kernel both paths call: the build counting a library's documents, a query by
 example and the live window all map frames to words through :class:`VocabularyKernel`
-(one vocabulary) or :class:`FusedKernel` (several vocabularies over column blocks, one
-matrix product for all of them), and :class:`WordAssigner` applies the rule of how a
-library counts its words (``VocabularySet.uses_weighted_words``: hard words of one plain
-vocabulary, else the soft words of every block). The kernels trust their input: float64
-rows ``(n_frames, n_features)``, finite, of the right width; ``Vocabulary.transform`` /
-``VocabularySet.transform`` validate with :func:`as_features` and call them. Fitting the
+(one vocabulary) or :class:`FusedKernel` (several vocabularies over column blocks, a matrix
+product per run of equal-sized blocks; its array passes are in ``assign_runs.py``), and
+:class:`WordAssigner` applies the rule of how a library counts its words
+(``VocabularySet.uses_weighted_words``: hard words of one plain vocabulary, else the soft
+words of every block). The kernels trust their input: rows ``(n_frames, n_features)``,
+finite, of the right width (float64; :class:`FusedKernel` takes any real dtype and converts
+once); ``Vocabulary.transform`` validates with :func:`as_features`, ``VocabularySet`` with
+:func:`checked_features`, and they call them. Fitting the
 vocabularies (k-means) lives in ``vocabulary.py`` and ``vocabularies.py``; this module is numpy only.
 """
 
@@ -19,11 +21,21 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from motionwords.daemon.engine.assign_runs import (
+    PANEL_WORDS,
+    augmented_rows,
+    bias_columns,
+    folds_exactly,
+    nearest_ranks,
+    smallest,
+    soft_weights,
+)
+
 if TYPE_CHECKING:
     from motionwords.daemon.engine.vocabularies import VocabularySet
 
 __all__ = ["CHUNK_FRAMES", "MIN_SOFT_WEIGHT", "VocabularyKernel", "FusedKernel", "WordAssigner",
-           "as_features", "check_soft"]
+           "as_features", "checked_features", "check_soft"]
 
 #: Relative soft-assignment weight (against the nearest word's) below which a word gets 0.
 MIN_SOFT_WEIGHT = 1e-3
@@ -107,7 +119,7 @@ class VocabularyKernel:
         # scores = (d_k - |z|^2) / 2, so d_k - d_j = 2 (scores_k - scores_j).
         scores = self.half_sq_norms - _product(z, self.centroids64_t)
         # Nearest first; ties go to the lower id, as in nearest().
-        near, near_scores = _smallest(scores[:, None, :], n_nearest)
+        near, near_scores = smallest(scores[:, None, :], n_nearest)
         near, near_scores = near[:, 0], near_scores[:, 0]
         w = np.exp(-2.0 * (near_scores - near_scores[:, :1]) / (width * self.soft_tau))
         # A negligible tail would still count as an occurrence in the index's document
@@ -118,14 +130,16 @@ class VocabularyKernel:
 
 
 class FusedKernel:
-    """Several vocabularies over column blocks of the same rows, searched with one matrix product.
+    """Several vocabularies over column blocks of the same rows, searched with a few matrix products.
 
     With ``z_b = (x[cols_b] - shift_b) / scale_b``, every block's ``s_k = |c_k|^2 / 2 - z_b . c_k``
     is ``bias_k - x . a_k`` where ``a_k = c_k / scale_b`` on the block's columns (0 elsewhere)
-    and ``bias_k = |c_k|^2 / 2 + (shift_b / scale_b) . c_k``: one (n_features, n_words) product
-    for all blocks. Blocks are then padded to the largest one (pads score +inf, never chosen),
-    so the nearest words of every block come from one argpartition per row. Word ``k`` of
-    block ``b`` has id ``offsets[b] + k``.
+    and ``bias_k = |c_k|^2 / 2 + (shift_b / scale_b) . c_k``: :meth:`scores` is one
+    (n_features, n_words) product for all blocks. The soft search takes consecutive blocks of
+    as many words as one run and computes each run's scores with one product of its own, the
+    bias folded in as a last column (``assign_runs.py``), where that gives :meth:`scores`'s bits
+    (checked once here on probe rows); then one argmin per rank over the whole run. Word ``k``
+    of block ``b`` has id ``offsets[b] + k``.
 
     Parameters
     ----------
@@ -137,10 +151,17 @@ class FusedKernel:
         Multiplies each block's soft weights.
     n_features : int
         Width of the rows.
+    fold : bool, default True
+        False searches every run in :meth:`scores`'s columns (the same answers, a pass more).
+
+    Attributes
+    ----------
+    folded : tuple of bool
+        Per run of equal-sized blocks, whether its scores come from its own folded product.
     """
 
     def __init__(self, kernels: Sequence[VocabularyKernel], columns: Sequence[Sequence[int]],
-                 block_weights: Sequence[float], n_features: int) -> None:
+                 block_weights: Sequence[float], n_features: int, fold: bool = True) -> None:
         self.kernels = tuple(kernels)
         self.n_blocks = len(self.kernels)
         self.offsets = np.concatenate(([0], np.cumsum([k.n_words for k in self.kernels]))).astype(np.int64)
@@ -162,28 +183,45 @@ class FusedKernel:
                 self._runs[-1] = (first, count + 1, size)
             else:
                 self._runs.append((b, 1, v.n_words))
-        self._tau = np.array([v.soft_tau for v in self.kernels])[None, :, None]
-        self._block_weight = np.array([float(w) for w in block_weights])[None, :, None]
-        self._offsets3 = self.offsets[:-1][None, :, None]
+        # Per block, shaped for soft_weights' (rank, block, frame) arrays.
+        self._tau = np.array([v.soft_tau for v in self.kernels])[:, None]
+        self._block_weight = np.array([float(w) for w in block_weights])[:, None]
+        self._offsets3 = self.offsets[:-1].astype(np.int32)[None, :, None]
+        # Each run's scores in one product of augmented_rows(x), the bias folded in, from the
+        # first column any of its blocks reads (the rows above are 0), where that product gives
+        # scores()'s bits (assign_runs.py); None: the run's columns of scores(x).
+        self._run_products: list[tuple[int, NDArray[np.float64] | None]] = []
+        fold = fold and self.n_words % PANEL_WORDS == 0
+        for first, count, size in self._runs:
+            lo, hi = int(self.offsets[first]), int(self.offsets[first]) + count * size
+            col = min(min(columns[b]) for b in range(first, first + count))
+            folded = bias_columns(a[col:, lo:hi], bias[lo:hi])
 
-    def nearest(self, x: NDArray[np.floating]) -> NDArray[np.int32]:
+            def plain(x: NDArray[np.float64], lo: int = lo, hi: int = hi) -> NDArray[np.float64]:
+                return self.scores(x)[:, lo:hi]
+
+            exact = fold and folds_exactly(plain, folded, col, self._a.shape[0])
+            self._run_products.append((col, folded if exact else None))
+        self.folded = tuple(p is not None for _, p in self._run_products)
+
+    def nearest(self, x: NDArray[np.number]) -> NDArray[np.int32]:
         """Nearest word of every block for each row: int32 (n_frames, n_blocks), offset ids, ties to the lower id."""
         parts = [self._nearest(x[i:i + CHUNK_FRAMES]) for i in range(0, max(x.shape[0], 1), CHUNK_FRAMES)]
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
-    def soft(self, x: NDArray[np.floating], n_nearest: int, width: float) -> SoftWords:
+    def soft(self, x: NDArray[np.number], n_nearest: int, width: float) -> SoftWords:
         """Soft words of every block side by side (``VocabularySet.transform_soft``)."""
         if x.shape[0] <= CHUNK_FRAMES:
             return self._soft(x, n_nearest, width)
         parts = [self._soft(x[i:i + CHUNK_FRAMES], n_nearest, width) for i in range(0, x.shape[0], CHUNK_FRAMES)]
         return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
-    def scores(self, x: NDArray[np.floating]) -> NDArray[np.float64]:
+    def scores(self, x: NDArray[np.number]) -> NDArray[np.float64]:
         """(n_frames, n_words): ``|c_k|^2 / 2 - z . c_k`` of every block's words, offset ids."""
         product = _product(np.asarray(x, dtype=np.float64), self._a)
         return np.subtract(self._bias, product, out=product)
 
-    def _nearest(self, x: NDArray[np.floating]) -> NDArray[np.int32]:
+    def _nearest(self, x: NDArray[np.number]) -> NDArray[np.int32]:
         flat = self.scores(x)
         near = np.empty((flat.shape[0], self.n_blocks), dtype=np.int32)
         for b in range(self.n_blocks):
@@ -191,22 +229,28 @@ class FusedKernel:
             near[:, b] = flat[:, lo:hi].argmin(axis=1) + lo
         return near
 
-    def _soft(self, x: NDArray[np.floating], n_nearest: int, width: float) -> SoftWords:
-        # VocabularyKernel.soft for every block at once (same weights, same tie rule).
-        flat = self.scores(x)
-        n_frames = flat.shape[0]
-        near = np.empty((n_frames, self.n_blocks, n_nearest), dtype=np.int64)
-        near_scores = np.empty((n_frames, self.n_blocks, n_nearest))
-        for first, count, size in self._runs:
-            lo = int(self.offsets[first])
-            run = flat[:, lo:lo + count * size].reshape(n_frames, count, size)
-            ids, values = _smallest(run, n_nearest)
-            near[:, first:first + count] = ids + self._offsets3[:, first:first + count]
-            near_scores[:, first:first + count] = values
-        w = np.exp(-2.0 * (near_scores - near_scores[:, :, :1]) / (width * self._tau))
-        w[w < MIN_SOFT_WEIGHT] = 0.0
-        w *= self._block_weight / w.sum(axis=2, keepdims=True)
-        return near.reshape(n_frames, -1).astype(np.int32), w.reshape(n_frames, -1).astype(np.float32)
+    def _soft(self, x: NDArray[np.number], n_nearest: int, width: float) -> SoftWords:
+        # VocabularyKernel.soft for every block at once (same weights, same tie rule): each
+        # run's scores come straight from its own product (bias folded in), contiguous, and
+        # are searched in place; the same values as scores(x)'s columns of the run.
+        n_frames = x.shape[0]
+        rows = augmented_rows(x) if any(self.folded) else None
+        flat = None if all(self.folded) else self.scores(x)
+        near = np.empty((n_frames, self.n_blocks, n_nearest), dtype=np.int32)
+        near_scores = np.empty((n_nearest, self.n_blocks, n_frames))
+        for (first, count, size), (col, a) in zip(self._runs, self._run_products):
+            if a is not None and rows is not None:
+                run = (rows[:, col:] @ a)[:n_frames, :count * size].reshape(n_frames, count, size)
+            else:
+                assert flat is not None
+                lo = int(self.offsets[first])
+                run = flat[:, lo:lo + count * size].reshape(n_frames, count, size)
+            for j, (ids, values) in enumerate(nearest_ranks(run, n_nearest)):
+                near[:, first:first + count, j] = ids
+                near_scores[j, first:first + count] = values.T
+        near += self._offsets3
+        weights = soft_weights(near_scores, width * self._tau, self._block_weight, MIN_SOFT_WEIGHT)
+        return near.reshape(n_frames, self.n_blocks * n_nearest), weights
 
 
 def _product(x: NDArray[np.float64], a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -220,32 +264,6 @@ def _product(x: NDArray[np.float64], a: NDArray[np.float64]) -> NDArray[np.float
     if x.shape[0] == 1:
         return (np.concatenate((x, x)) @ a)[:1]
     return x @ a
-
-
-def _smallest(scores: NDArray[np.float64], n_nearest: int) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
-    """The ``n_nearest`` smallest along the last axis, in order (score, then the lower column on ties).
-
-    ``scores`` (n_rows, n_groups, n_columns) float64, ``1 <= n_nearest <= n_columns``, an
-    array the caller no longer needs: one argmin per rank, the found minimum then masked
-    with +inf in place (a strided view is copied first: argmin runs twice as fast on
-    contiguous rows). For a few of a few hundred columns this is many times faster than
-    ``argpartition`` plus a sort, and ties follow the same (score, id) order. Returns the
-    columns and their values, (n_rows, n_groups, n_nearest) each.
-    """
-    work = np.ascontiguousarray(scores)
-    n_columns = work.shape[2]
-    flat = work.reshape(-1)
-    line_start = (np.arange(work.shape[0] * work.shape[1]) * n_columns).reshape(work.shape[:2])
-    ids = np.empty((*work.shape[:2], n_nearest), dtype=np.intp)
-    values = np.empty((*work.shape[:2], n_nearest))
-    for j in range(n_nearest):
-        column = work.argmin(axis=2)
-        at = line_start + column
-        ids[:, :, j] = column
-        values[:, :, j] = flat.take(at)
-        if j + 1 < n_nearest:
-            flat.put(at, np.inf)
-    return ids, values
 
 
 class WordAssigner:
@@ -330,15 +348,24 @@ def check_soft(n_nearest: object, width: object, max_nearest: int, what: str) ->
 
 def as_features(features: ArrayLike, name: str, allow_empty: bool = False) -> NDArray[np.float64]:
     """Validate a feature matrix and return it as float64 (n_frames, n_features)."""
+    return checked_features(features, name, allow_empty).astype(np.float64, copy=False)
+
+
+def checked_features(features: ArrayLike, name: str, allow_empty: bool = False) -> NDArray[np.number]:
+    """:func:`as_features` without the conversion: the validated array in its own real dtype (ints or floats).
+
+    Floats wider than float64 are converted first (a value beyond float64's range is not finite).
+    """
     x = np.asarray(features)
     if x.dtype.kind not in "fiu":
         raise ValueError(f"{name} must be a float array; got dtype {x.dtype}")
+    if x.dtype.kind == "f" and x.dtype.itemsize > 8:
+        x = x.astype(np.float64)
     if x.ndim != 2:
         raise ValueError(f"{name} must be 2-D (n_frames, n_features); got shape {x.shape}")
     if x.shape[1] < 1 or (x.shape[0] < 1 and not allow_empty):
         raise ValueError(f"{name} must hold at least one frame and one feature; got shape {x.shape}")
-    x = x.astype(np.float64, copy=False)
-    if not np.isfinite(x).all():
+    if x.dtype.kind == "f" and not np.isfinite(x).all():
         bad = np.argwhere(~np.isfinite(x))[0]
         raise ValueError(
             f"{name} must be finite; frame {bad[0]}, feature {bad[1]} is {x[bad[0], bad[1]]}"

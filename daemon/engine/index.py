@@ -317,10 +317,7 @@ class MotionIndex:
         return self._rank(s, top_k, excluded)
 
     def _rank(self, scores: NDArray[np.float64], top_k: int | None, excluded: NDArray[np.int64] | None) -> Ranking:
-        clip_best = self._ranker.clip_best(scores)
-        if excluded is not None:
-            clip_best[excluded] = 0.0
-        return self._ranker.rank(scores, clip_best, top_k)
+        return self._ranker.rank_scores(scores, top_k, excluded)
 
     def _pruned(self) -> PrunedRanker:
         """The pruned top-K ranker, built on first use (a document-major copy of the postings)."""

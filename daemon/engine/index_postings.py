@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from motionwords.daemon.engine.documents import DocumentTable, check_positive
 
-__all__ = ["IndexArrays", "count_postings", "ranges", "TF_VARIANTS", "BM25_K1", "BM25_B"]
+__all__ = ["IndexArrays", "count_postings", "count_keys", "ranges", "TF_VARIANTS", "BM25_K1", "BM25_B"]
 
 #: Accepted values of ``MotionIndex(tf=...)``: how a document's word counts become its term
 #: frequencies (the query always counts linearly, so the live window needs no change).
@@ -196,19 +196,55 @@ def _count_pairs(words: NDArray[np.int64], weights: NDArray[np.float64] | None, 
                  doc_clip: NDArray[np.int64], doc_start: NDArray[np.int64], doc_end: NDArray[np.int64]) -> tuple[
         NDArray[np.int64], NDArray[np.int64], NDArray[Any]]:
     """Every (word, document) pair with its count ``n_dw`` (summed weight when soft), in CSR order."""
-    # One sort: key = word * N + doc sorts by word then document, the CSR order of postings.
     n_docs = doc_clip.shape[0]
     doc_len = doc_end - doc_start
     frame_doc = np.repeat(np.arange(n_docs), doc_len)
     frame_pos = ranges(offsets[doc_clip] + doc_start, doc_len)
-    if weights is None:
-        keys, counts = np.unique(words[frame_pos] * n_docs + frame_doc, return_counts=True)
-    else:
-        keys, inverse = np.unique(words[frame_pos] * n_docs + frame_doc[:, None], return_inverse=True)
-        counts = np.bincount(inverse.ravel(), weights=weights[frame_pos].ravel())
-        keys, counts = keys[counts > 0], counts[counts > 0]
-    post_word, post_doc = np.divmod(keys, n_docs)
+    # key = word * N + doc orders the pairs by word, then document: the CSR order of postings.
+    keys = words[frame_pos]  # a new array: made into the keys in place
+    n_words = int(keys.max()) + 1 if keys.size else 1
+    keys *= n_docs
+    keys += frame_doc if weights is None else frame_doc[:, None]
+    pair_weights = None if weights is None else weights[frame_pos].ravel()
+    counts, present = count_keys(keys.ravel(), pair_weights, n_words * n_docs)
+    post_word, post_doc = np.divmod(present, n_docs)
     return post_word, post_doc, counts
+
+
+#: :func:`count_keys` counts into a dense array of every possible key while it holds at most
+#: this many entries per key counted (no more memory than the keys themselves); beyond, it sorts.
+DENSE_KEYS_PER_KEY = 2
+
+
+def count_keys(keys: NDArray[np.int64], weights: NDArray[np.float64] | None, n_possible: int,
+               dense: bool | None = None) -> tuple[NDArray[Any], NDArray[np.int64]]:
+    """(counts, keys) of the distinct ``keys`` in ``[0, n_possible)`` with a count > 0, keys ascending.
+
+    The counts are how often each key occurs (int64), or with ``weights`` the sum of its
+    weights (float64), added in the order of ``keys``: bit for bit what
+    ``np.unique(keys, return_inverse=True)`` and ``np.bincount(inverse, weights)`` give, without
+    their sort. A dense ``np.bincount`` over every possible key when that array is small
+    (:data:`DENSE_KEYS_PER_KEY`), else a stable sort of the keys (each key's weights stay in
+    their order) and its runs. ``dense`` True or False chooses the path (None: that rule).
+    """
+    if dense is None:
+        dense = n_possible <= DENSE_KEYS_PER_KEY * keys.shape[0]
+    if dense:
+        every = np.bincount(keys, weights=weights, minlength=n_possible)
+        present = np.flatnonzero(every)
+        return every[present], present
+    order = np.argsort(keys, kind="stable")
+    ordered = keys[order]
+    starts = np.flatnonzero(np.concatenate(([True], ordered[1:] != ordered[:-1]))) if ordered.size else order
+    if weights is None:
+        counts: NDArray[Any] = np.diff(np.append(starts, ordered.shape[0]))
+    else:
+        run = np.empty(keys.shape[0], dtype=np.int64)
+        run[order] = np.cumsum(np.concatenate(([False], ordered[1:] != ordered[:-1]))) if ordered.size else order
+        counts = np.bincount(run, weights=weights, minlength=starts.shape[0])
+    present = ordered[starts]
+    keep = counts > 0
+    return counts[keep], present[keep]
 
 
 def _term_frequency(tf: str, counts: NDArray[np.float64], doc_len: NDArray[np.int64],

@@ -3,9 +3,11 @@
 A query scores every document (``MotionIndex.score_counts``); a clip's score is its best
 document's, the tie going to the lower document id (so a whole clip beats its equal
 segments), and clips rank by score, equal scores by clip id. :class:`ClipRanker` holds the
-documents grouped by clip and does this with a few array passes: the per-clip maxima, then
-the top ``k`` by partition (exact under ties: the same clips as a full sort), and the best
-document and span of the ranked clips only. :class:`Ranking` is the answer as arrays;
+documents grouped by clip and does this with a few array passes
+(:meth:`ClipRanker.rank_scores`): the per-clip maxima, then the top ``k`` by partition (exact
+under ties: the same clips as a full sort), and the best document and span of the ranked
+clips (on a small library, or with many clips ranked, the best document of every clip in
+four passes, the lowest id at each clip's maximum). :class:`Ranking` is the answer as arrays;
 :class:`Hit` one row of it as a record. Scoring lives in ``index.py``.
 """
 
@@ -20,7 +22,12 @@ from numpy.typing import NDArray
 
 from motionwords.daemon.engine.index_postings import ranges
 
-__all__ = ["Hit", "Ranking", "ClipRanker"]
+__all__ = ["Hit", "Ranking", "ClipRanker", "ALL_DOCS_UP_TO"]
+
+#: Documents up to which :meth:`ClipRanker.rank_scores` finds the best document of every clip
+#: even for a few ranked clips (four passes over the documents cost less than gathering the
+#: ranked clips' documents below some tens of thousands).
+ALL_DOCS_UP_TO = 16_384
 
 
 class Hit(NamedTuple):
@@ -102,42 +109,74 @@ class ClipRanker:
         self._bounds = np.flatnonzero(np.diff(sorted_clip, prepend=-1))
         self._group_clip = sorted_clip[self._bounds].astype(np.int64)
         self._group_size = np.diff(np.append(self._bounds, sorted_clip.shape[0]))
-        self._doc_group = np.repeat(np.arange(self._bounds.shape[0], dtype=np.int32), self._group_size)
         # Group of each clip (-1: a clip without documents, which never scores).
         self._clip_group = np.full(self.n_clips, -1, dtype=np.int64)
         self._clip_group[self._group_clip] = np.arange(self._group_clip.shape[0])
+        # Shortcuts for rank_scores: documents already grouped (no gather), every clip a group.
+        self._grouped = bool((self._order == np.arange(self._order.shape[0])).all())
+        self._every_clip = self._group_clip.shape[0] == self.n_clips
+        self._n_docs = int(self._order.shape[0])
 
     @property
     def nbytes(self) -> int:
         """Bytes of the grouping arrays (the spans are the index's own, not counted)."""
         return sum(a.nbytes for a in (self._order, self._bounds, self._group_clip, self._group_size,
-                                      self._doc_group, self._clip_group))
+                                      self._clip_group))
 
     def clip_best(self, scores: NDArray[np.float64]) -> NDArray[np.float64]:
         """Each clip's best document score, float64 (n_clips,) (0 for a clip without documents)."""
-        best = np.zeros(self.n_clips)
-        best[self._group_clip] = np.maximum.reduceat(scores[self._order], self._bounds)
-        return best
-
-    def _best_docs_all(self, scores: NDArray[np.float64], clip_best: NDArray[np.float64]) -> NDArray[np.int64]:
-        """The best document of every clip with documents, by group (one pass over all documents)."""
-        grouped = scores[self._order]
-        at_best = np.flatnonzero(grouped == np.repeat(clip_best[self._group_clip], self._group_size))
-        group_of = self._doc_group[at_best]
-        first = at_best[np.diff(group_of, prepend=-1) != 0]
-        docs = np.zeros(self.n_clips, dtype=np.int64)
-        docs[self._group_clip[group_of[np.diff(group_of, prepend=-1) != 0]]] = self._order[first]
-        return docs
+        return self._clip_best(np.maximum.reduceat(self._by_group(scores), self._bounds))
 
     def rank(self, scores: NDArray[np.float64], clip_best: NDArray[np.float64], top_k: int | None) -> Ranking:
         """The clips with ``clip_best > 0``, best first, at most ``top_k``; spans from ``scores``."""
         clips = _top(clip_best, top_k)
         if clips.shape[0] > self.n_clips // 8:
-            docs = self._best_docs_all(scores, clip_best)[clips]
+            grouped = self._by_group(scores)
+            docs = self._per_clip_docs(grouped, np.maximum.reduceat(grouped, self._bounds))[clips]
         else:
             docs = self._best_docs(scores, clip_best, clips)
         return Ranking(clips=clips, scores=clip_best[clips], docs=docs, start_s=self._start_s[docs],
                        end_s=self._end_s[docs])
+
+    def rank_scores(self, scores: NDArray[np.float64], top_k: int | None,
+                    excluded: NDArray[np.int64] | None) -> Ranking:
+        """``rank(scores, clip_best(scores) with the excluded clips at 0, top_k)``, in fewer passes."""
+        grouped = self._by_group(scores)
+        group_best = np.maximum.reduceat(grouped, self._bounds)
+        clip_best = self._clip_best(group_best.copy() if excluded is not None else group_best)
+        if excluded is not None:
+            clip_best[excluded] = 0.0
+        clips = _top(clip_best, top_k)
+        if clips.shape[0] > self.n_clips // 8 or self._n_docs <= ALL_DOCS_UP_TO:
+            docs = self._per_clip_docs(grouped, group_best)[clips]
+        else:
+            docs = self._best_docs(scores, clip_best, clips)
+        return Ranking(clips=clips, scores=clip_best[clips], docs=docs, start_s=self._start_s[docs],
+                       end_s=self._end_s[docs])
+
+    def _by_group(self, scores: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The scores in group order (by clip, ascending document id within a clip)."""
+        return scores if self._grouped else scores[self._order]
+
+    def _clip_best(self, group_best: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Group maxima -> per clip, 0 for a clip without documents (``group_best`` itself when every clip has some)."""
+        if self._every_clip:
+            return group_best
+        best = np.zeros(self.n_clips)
+        best[self._group_clip] = group_best
+        return best
+
+    def _per_clip_docs(self, grouped: NDArray[np.float64], group_best: NDArray[np.float64]) -> NDArray[np.int64]:
+        """The best document of every clip with documents (the lowest id reaching its maximum), by clip."""
+        # Ids ascend within a group: the smallest id among those at the group's maximum is
+        # the first of them, as a scan of the group would find it.
+        at_best = grouped == np.repeat(group_best, self._group_size)
+        first = np.minimum.reduceat(np.where(at_best, self._order, self._n_docs), self._bounds)
+        if self._every_clip:
+            return first
+        docs = np.zeros(self.n_clips, dtype=np.int64)
+        docs[self._group_clip] = first
+        return docs
 
     def _best_docs(self, scores: NDArray[np.float64], clip_best: NDArray[np.float64],
                    clips: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -169,5 +208,5 @@ def _top(values: NDArray[np.float64], top_k: int | None) -> NDArray[np.int64]:
         keep = np.concatenate((np.flatnonzero(above), ties))
         keep.sort()
         candidates, v = candidates[keep], v[keep]
-    # Best first, equal values by id (lexsort's last key is the primary one).
-    return candidates[np.lexsort((candidates, -v))].astype(np.int64)
+    # Best first, equal values by id: the ids ascend, and a stable sort keeps equal values in that order.
+    return candidates[np.argsort(-v, kind="stable")].astype(np.int64, copy=False)

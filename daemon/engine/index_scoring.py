@@ -17,8 +17,6 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from motionwords.daemon.engine.index_postings import ranges
-
 __all__ = ["LOOP_ABOVE_POSTINGS", "query_vector", "dense_scores", "checked_counts", "checked_rank_args"]
 
 #: Touched postings above which a query is scored word by word rather than with one
@@ -54,10 +52,15 @@ def dense_scores(indptr: NDArray[np.int64], docs: NDArray[np.int32], weights: ND
         return np.zeros(n_docs)
     starts = indptr[words]
     lengths = indptr[words + 1] - starts
-    if int(lengths.sum()) < LOOP_ABOVE_POSTINGS:
+    ends = np.cumsum(lengths)
+    if int(ends[-1]) < LOOP_ABOVE_POSTINGS:
         # Small: one gather over the words' posting slices, one weighted bincount (which
-        # adds in the order of its input: words ascending within every document).
-        pos = ranges(starts, lengths)
+        # adds in the order of its input: words ascending within every document). The
+        # positions are index_postings.ranges(starts, lengths), built in place.
+        shift = starts - ends
+        shift += lengths
+        pos = np.repeat(shift, lengths)
+        pos += np.arange(int(ends[-1]))
         contrib = weights[pos] * np.repeat(q, lengths)
         scores = np.bincount(docs[pos], weights=contrib, minlength=n_docs).astype(np.float64, copy=False)
     else:
@@ -77,7 +80,8 @@ def checked_counts(counts: ArrayLike, n_words: int) -> NDArray[np.float64]:
     if c.shape != (n_words,) or c.dtype.kind not in "fiu":
         raise ValueError(f"counts must be numbers of shape ({n_words},); got {c.dtype} {c.shape}")
     c = c.astype(np.float64, copy=False)
-    if not np.isfinite(c).all() or (c < 0).any():
+    # min >= 0 fails on a NaN or a negative count, max < inf on +inf: two passes for the four checks.
+    if not (c.min() >= 0.0 and c.max() < np.inf):
         raise ValueError("counts must be finite and non-negative")
     return c
 
@@ -90,6 +94,9 @@ def checked_rank_args(top_k: int | None, exclude_clip: int | Sequence[int] | Non
     k = None if top_k is None else int(top_k)
     if exclude_clip is None:
         return k, None
+    if isinstance(exclude_clip, (int, np.integer)) and not isinstance(exclude_clip, (bool, np.bool_)) \
+            and 0 <= exclude_clip < n_clips:
+        return k, np.array([exclude_clip], dtype=np.int64)  # one clip id (a query's own clip): no array checks
     excluded = np.atleast_1d(np.asarray(exclude_clip))
     if excluded.size and (excluded.dtype.kind not in "iu" or excluded.min() < 0 or excluded.max() >= n_clips):
         raise ValueError(f"exclude_clip must be clip ids in [0, {n_clips}); got {exclude_clip!r}")

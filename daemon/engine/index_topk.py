@@ -143,7 +143,7 @@ class PrunedRanker:
                 seeds = np.sort(touched[np.argpartition(bound, cut)[cut:]])
             else:
                 seeds = np.sort(touched)
-            seeds = seeds[np.diff(seeds, prepend=-1) != 0]
+            seeds = seeds[_first_of_runs(seeds)]
             scores = self._exact(seeds, words, q)
             theta = max(theta, self._kth_clip(seeds, scores, top_k, excluded))
             if theta < _MIN_THETA:
@@ -170,7 +170,7 @@ class PrunedRanker:
             if n_above * self.n_postings > n_postings * self.n_docs:
                 return None  # the candidates hold more postings than the dense path visits
             candidates = np.sort(touched[reach])
-            candidates = candidates[np.diff(candidates, prepend=-1) != 0]
+            candidates = candidates[_first_of_runs(candidates)]
             return self._ranking(candidates, self._exact(candidates, words, q), theta, top_k, excluded)
 
     def _rests(self, words: NDArray[np.int64], q: NDArray[np.float64]) -> tuple[
@@ -197,7 +197,7 @@ class PrunedRanker:
         else:
             docs = np.concatenate([self._docs[int(starts[i]):int(starts[i] + lengths[i])] for i in chosen.tolist()])
             w = np.concatenate([self._weights[int(starts[i]):int(starts[i] + lengths[i])]
-                                for i in chosen.tolist()]).astype(np.float64)
+                                for i in chosen.tolist()], dtype=np.float64)
             qw = w * np.repeat(q[chosen], lengths[chosen])
         partial = np.bincount(docs, weights=qw, minlength=self.n_docs).astype(np.float64, copy=False)
         sq = np.bincount(docs, weights=np.multiply(w, w, out=w), minlength=self.n_docs).astype(np.float64, copy=False)
@@ -221,7 +221,7 @@ class PrunedRanker:
         left += partial.take(docs)
         return np.asarray(left, dtype=np.float64)
 
-    def _kth_clip(self, docs: NDArray[np.intp], scores: NDArray[np.float64], top_k: int,
+    def _kth_clip(self, docs: NDArray[np.integer], scores: NDArray[np.float64], top_k: int,
                   excluded: NDArray[np.bool_] | None) -> float:
         """The top_k-th best clip score among ``docs`` (exact scores; 0.0 when fewer than top_k clips score)."""
         best = np.zeros(self.n_clips)
@@ -233,7 +233,8 @@ class PrunedRanker:
             return 0.0
         return float(np.partition(best, best.shape[0] - top_k)[best.shape[0] - top_k])
 
-    def _exact(self, docs: NDArray[np.intp], words: NDArray[np.int64], q: NDArray[np.float64]) -> NDArray[np.float64]:
+    def _exact(self, docs: NDArray[np.integer], words: NDArray[np.int64],
+               q: NDArray[np.float64]) -> NDArray[np.float64]:
         """Exact scores of ``docs`` (ascending), as ``dense_scores`` gives them."""
         starts = self._fwd_ptr[docs]
         lengths = self._fwd_ptr[docs + 1] - starts
@@ -247,19 +248,27 @@ class PrunedRanker:
         scores = np.bincount(run, weights=contrib, minlength=docs.shape[0]).astype(np.float64, copy=False)
         return np.minimum(scores, 1.0, out=scores)
 
-    def _ranking(self, docs: NDArray[np.intp], scores: NDArray[np.float64], theta: float, top_k: int,
+    def _ranking(self, docs: NDArray[np.integer], scores: NDArray[np.float64], theta: float, top_k: int,
                  excluded: NDArray[np.bool_] | None) -> Ranking:
         """``ClipRanker.rank`` over the candidates: every clip scoring >= theta is among them, exactly."""
         clips = self._doc_clip[docs].astype(np.int64)
         keep = scores >= theta
         if excluded is not None:
             keep &= ~excluded[clips]
-        docs, scores, clips = docs[keep].astype(np.int64), scores[keep], clips[keep]
+        ids, scores, clips = docs[keep].astype(np.int64), scores[keep], clips[keep]
         # By clip, best score first, then the lowest document id: the first row of a clip is its best.
-        by_clip = np.lexsort((docs, -scores, clips))
+        by_clip = np.lexsort((ids, -scores, clips))
         first = by_clip[np.diff(clips[by_clip], prepend=-1) != 0]
-        clips, scores, docs = clips[first], scores[first], docs[first]
+        clips, scores, ids = clips[first], scores[first], ids[first]
         top = np.lexsort((clips, -scores))[:top_k]
-        docs = docs[top]
-        return Ranking(clips=clips[top], scores=scores[top], docs=docs, start_s=self._start_s[docs],
-                       end_s=self._end_s[docs])
+        ids = ids[top]
+        return Ranking(clips=clips[top], scores=scores[top], docs=ids, start_s=self._start_s[ids],
+                       end_s=self._end_s[ids])
+
+
+def _first_of_runs(ids: NDArray[np.integer]) -> NDArray[np.bool_]:
+    """True at the first of each run of equal values of ``ids`` (``np.diff(ids, prepend=-1) != 0`` for ids >= 0)."""
+    keep = np.empty(ids.shape[0], dtype=np.bool_)
+    keep[:1] = True
+    np.not_equal(ids[1:], ids[:-1], out=keep[1:])
+    return keep

@@ -119,8 +119,7 @@ class IncrementalScorer:
         self._word_docs = tables.word_docs
         self._word_values = tables.word_values
         self._n_postings = np.diff(tables.indptr).tolist()
-        # Soft updates' dot scatters not yet applied, oldest first: postings, values, d, n postings (_flush).
-        self._clear_pending()
+        self._clear_pending()  # the soft updates' deferred dot scatters (_flush)
 
     # -- state ------------------------------------------------------------------
     @property
@@ -302,59 +301,58 @@ class IncrementalScorer:
 
     def _update_small_soft(self, ent: list[int], lea: list[int], ew: list[float] | None,
                            lw: list[float] | None) -> None:
-        # Scalar twin of _update_bulk_soft: net weight and net weighted entries per word.
-        delta: dict[int, list] = {}
+        # Scalar twin of _update_bulk_soft: net weight d and net weighted entries n per word
+        # (first seen first), then _apply of each (w, d, n) in order with the dot scatter
+        # deferred to _flush (the next read of dot, or PENDING_MAX words).
+        net: dict[int, float] = {}
+        n_net: dict[int, int] = {}
         for w, a in zip(ent, ew if ew is not None else [1.0] * len(ent)):
             if a > 0.0:
-                entry = delta.setdefault(w, [0.0, 0])
-                entry[0] += a
-                entry[1] += 1
+                net[w] = net.get(w, 0.0) + a
+                n_net[w] = n_net.get(w, 0) + 1
         for w, a in zip(lea, lw if lw is not None else [1.0] * len(lea)):
             if a > 0.0:
-                entry = delta.setdefault(w, [0.0, 0])
-                entry[0] -= a
-                entry[1] -= 1
-        self._apply_soft([(w, d, n) for w, (d, n) in delta.items() if d or n])
-        self._tick(len(ent) + len(lea))
-
-    def _apply_soft(self, changes: list[tuple[int, float, int]]) -> None:
-        # _apply of each (w, d, n) in order, the dot scatter deferred to _flush (the next
-        # read of dot, or PENDING_MAX words): counts, sq_norm and n_weighted move here.
-        counts, word_docs, word_values, sq_coef, weighted, n_postings = (
-            self._counts, self._word_docs, self._word_values, self._sq_coef, self._weighted, self._n_postings)
-        for w, d, n in changes:
-            c = float(counts[w])
+                net[w] = net.get(w, 0.0) - a
+                n_net[w] = n_net.get(w, 0) - 1
+        counts, sq_coef, weighted, n_postings = self._counts, self._sq_coef, self._weighted, self._n_postings
+        pending_words, pending_d = self._pending_words, self._pending_d
+        sq_norm, n_weighted = self._sq_norm, self._n_weighted
+        for w, d in net.items():
+            n = n_net[w]
+            if not (d or n):
+                continue
+            c = counts.item(w)
             counts[w] = c + d
             if n_postings[w]:
-                self._pending_docs.append(word_docs[w])
-                self._pending_values.append(word_values[w])
-                self._pending_d.append(d)
-                self._pending_n.append(n_postings[w])
-            self._sq_norm += sq_coef[w] * d * (2 * c + d)
+                pending_words.append(w)
+                pending_d.append(d)
+            sq_norm += sq_coef[w] * d * (2 * c + d)
             if weighted[w]:
-                self._n_weighted += n
-        if len(self._pending_d) >= PENDING_MAX:
+                n_weighted += n
+        self._sq_norm, self._n_weighted = sq_norm, n_weighted
+        if len(pending_d) >= PENDING_MAX:
             self._flush()
+        self._tick(len(ent) + len(lea))
 
     def _flush(self) -> None:
-        """Apply :meth:`_apply_soft`'s deferred scatters as one np.add.at: it adds in index order, so each
+        """Apply :meth:`_update_small_soft`'s deferred scatters as one np.add.at: it adds in index order, so each
         document gets the sums, in the order, of ``dot[docs_w] += d * W_w`` per word as they came (a word's
         docs are unique); d repeated over the concatenated postings gives the same IEEE products."""
-        if not self._pending_d:
+        words = self._pending_words
+        if not words:
             return
-        if len(self._pending_d) == 1:  # fancy-index += (unique docs): the same as np.add.at
-            self._dot[self._pending_docs[0]] += self._pending_d[0] * self._pending_values[0]
+        if len(words) == 1:  # fancy-index += (unique docs): the same as np.add.at
+            self._dot[self._word_docs[words[0]]] += self._pending_d[0] * self._word_values[words[0]]
         else:
-            values = np.concatenate(self._pending_values)
-            values *= np.array(self._pending_d, dtype=np.float64).repeat(np.array(self._pending_n))
-            np.add.at(self._dot, np.concatenate(self._pending_docs), values)
+            values = np.concatenate([self._word_values[w] for w in words])
+            values *= np.array(self._pending_d, dtype=np.float64).repeat([self._n_postings[w] for w in words])
+            np.add.at(self._dot, np.concatenate([self._word_docs[w] for w in words]), values)
         self._clear_pending()
 
     def _clear_pending(self) -> None:
-        self._pending_docs: list[NDArray[np.intp]] = []
-        self._pending_values: list[NDArray[np.float64]] = []
+        # Soft updates' dot scatters not yet applied, oldest first: the word (it has postings) and its d.
+        self._pending_words: list[int] = []
         self._pending_d: list[float] = []
-        self._pending_n: list[int] = []
 
     def _update_bulk_soft(self, ent: NDArray[np.intp], lea: NDArray[np.intp], ew: NDArray[np.float64] | None,
                           lw: NDArray[np.float64] | None) -> None:
@@ -438,6 +436,18 @@ class IncrementalScorer:
         best, best_doc = clip_best(self.tables, self._dot)
         best /= np.sqrt(self._sq_norm)
         return np.clip(best, 0.0, 1.0, out=best), best_doc
+
+    def ranking_input(self, out: NDArray[np.float64]) -> float | None:
+        """What :meth:`clip_scores` ranks: ``dot`` copied into ``out`` (float64 (n_docs,)) and ``sq_norm``.
+
+        None (``out`` untouched) when every score is 0. ``live_top.top_many`` ranks many
+        windows from these as :meth:`top` ranks each.
+        """
+        self._flush()
+        if self._n_weighted == 0 or self._sq_norm <= 0.0:
+            return None
+        out[:] = self._dot
+        return self._sq_norm
 
     def top(self, k: int) -> TopK:
         """The ``k`` best clips scoring > 0, best first, ties by clip id (as ``MotionIndex.query``).

@@ -108,6 +108,7 @@ class ScoringTables:
     clip_starts: NDArray[np.intp] = field(init=False, repr=False)
     clip_filled: NDArray[np.intp] = field(init=False, repr=False)
     clip_run: NDArray[np.intp] = field(init=False, repr=False)  # run index of each sorted doc
+    clip_stops: NDArray[np.intp] = field(init=False, repr=False)  # end of each run (clip_starts' pair)
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -151,7 +152,8 @@ class ScoringTables:
         put(self, "clip_starts", np.searchsorted(clips_sorted, filled).astype(np.intp))
         put(self, "clip_filled", filled)
         starts = self.clip_starts
-        put(self, "clip_run", np.repeat(np.arange(starts.size), np.diff(np.append(starts, clips_sorted.size))))
+        put(self, "clip_stops", np.append(starts[1:], clips_sorted.size).astype(np.intp))
+        put(self, "clip_run", np.repeat(np.arange(starts.size), self.clip_stops - starts))
 
     def _validate(self) -> None:
         n_words, nnz, n_docs = self.idf.size, self.docs.size, self.doc_clip.size

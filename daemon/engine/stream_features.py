@@ -13,8 +13,9 @@ dominates a single row). The feature code itself is ``features.py``'s, shared wi
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -102,6 +103,8 @@ class StreamFeaturizer:
         self.n_dropped_out_of_order = 0
         self.n_gap_restarts = 0
         self._last_pos: NDArray[np.float64] | None = None
+        # The last frame, not yet turned into _last_pos (advance_lazy): (its data, the turning function).
+        self._pending: tuple[Any, Callable[[Any], NDArray[np.float64]]] | None = None
         self._last_t = -np.inf
         self._t0 = 0.0
         self._next_k = 0
@@ -157,6 +160,8 @@ class StreamFeaturizer:
         between two grid points: a few float comparisons). Their rows come from
         :meth:`finish` or, for several featurizers' steps at once, :func:`finish_many`.
         """
+        if self._pending is not None:
+            self._settle()
         t_prev = self._last_t
         if t <= t_prev:
             self.n_dropped_out_of_order += 1
@@ -177,6 +182,25 @@ class StreamFeaturizer:
         w = ((grid_t - t_prev) / (t - t_prev))[:, None, None]
         return self._step((1.0 - w) * p_prev + w * pos, False)
 
+    def advance_lazy(self, data: Any, t: float, pose: Callable[[Any], NDArray[np.float64]]) -> GridStep | None:
+        """``advance(pose(data), t)``, calling ``pose`` only for the frames the grid reads.
+
+        A frame between two grid points of a going segment only moves the clock: its pose
+        is made when a later frame needs it as the frame before (at most once), so at 120 Hz
+        onto a 30 Hz grid half of the frames never make theirs. ``pose`` must give the same
+        array whenever it is called (``data`` read-only).
+        """
+        if t < self._next_grid_t and self._last_t < t and t - self._last_t <= self.max_gap_s:
+            self._pending, self._last_t = (data, pose), t
+            return None
+        return self.advance(pose(data), t)
+
+    def _settle(self) -> None:
+        assert self._pending is not None
+        data, pose = self._pending
+        self._pending = None
+        self._last_pos = pose(data)
+
     def rows_at(self, t: float) -> int:
         """Rows a frame at time ``t`` would complete, gaps and drops aside (a peek; nothing changes)."""
         if t < self._next_grid_t or t <= self._last_t:
@@ -187,6 +211,8 @@ class StreamFeaturizer:
 
     def _push(self, pos: NDArray[np.float64], times: NDArray[np.float64]) -> NDArray[np.float32]:
         """:meth:`push` without validation: ``pos`` float64 (n, 15, 3), ``times`` float64 (n,)."""
+        if self._pending is not None:
+            self._settle()
         if times.shape[0] == 0:
             return _NO_ROWS.copy()
         # A frame is accepted iff it is later than everything before it (dropped frames

@@ -21,7 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from motionwords.daemon.engine.assign import FusedKernel, as_features, check_soft
+from motionwords.daemon.engine.assign import FusedKernel, as_features, check_soft, checked_features
+from motionwords.daemon.engine.kmeans import DEFAULT_MAX_ITER
 from motionwords.daemon.engine.vocabulary import Vocabulary
 
 __all__ = ["Block", "VocabularySet", "fit_vocabulary_set"]
@@ -170,8 +171,9 @@ class VocabularySet:
         check_soft(n_nearest, width, smallest, "the smallest vocabulary's n_words")
         return self.kernel.soft(x, int(n_nearest), float(width))
 
-    def _check(self, features: ArrayLike) -> NDArray[np.float64]:
-        x = as_features(features, "features", allow_empty=True)
+    def _check(self, features: ArrayLike) -> NDArray[np.number]:
+        # Validated, not converted: the kernels take any real dtype (one copy to float64 there).
+        x = checked_features(features, "features", allow_empty=True)
         if x.shape[1] != self.n_features_in_:
             raise ValueError(f"features have {x.shape[1]} columns; this vocabulary set maps {self.n_features_in_}")
         return x
@@ -191,6 +193,8 @@ def fit_vocabulary_set(
     seed: int = 0,
     max_fit_frames: int = 100_000,
     n_init: int = 3,
+    init_frames: int = 0,
+    max_iter: int = DEFAULT_MAX_ITER,
     fit_all: Callable[[list[Vocabulary], list[NDArray[np.float64]]], list[Vocabulary]] | None = None,
 ) -> VocabularySet:
     """Fit one :class:`Vocabulary` per block on its columns of ``features``.
@@ -205,7 +209,7 @@ def fit_vocabulary_set(
     column_weights : sequence of (float array or None) or None
         Per block, ``Vocabulary(weights=)`` over the block's columns (length
         ``len(block.columns)``); ``None`` weighs every column 1.
-    scaling, seed, max_fit_frames, n_init
+    scaling, seed, max_fit_frames, n_init, init_frames, max_iter
         As :class:`Vocabulary`; every block uses the same ones.
     fit_all : callable or None
         ``fit_all(vocabularies, arrays)`` fits each unfitted vocabulary on its block's
@@ -227,7 +231,7 @@ def fit_vocabulary_set(
         if block.columns[-1] >= x.shape[1]:
             raise ValueError(f"block {block.name!r} reads column {block.columns[-1]}; features have {x.shape[1]}")
     unfitted = [Vocabulary(n_words=k, scaling=scaling, seed=seed, max_fit_frames=max_fit_frames, n_init=n_init,
-                           weights=w) for k, w in zip(n_words, weights)]
+                           weights=w, init_frames=init_frames, max_iter=max_iter) for k, w in zip(n_words, weights)]
     columns = [x if len(b.columns) == x.shape[1] else x[:, list(b.columns)] for b in blocks]
     vocabularies = ([v.fit(c) for v, c in zip(unfitted, columns)] if fit_all is None
                     else fit_all(unfitted, columns))

@@ -3,8 +3,8 @@
 :class:`Vocabulary` scales and weighs the 41-D per-frame features (19 relational
 features and their velocities, Zhang 2008, plus root motion) and clusters them with
 k-means; each centroid is one "motion word" and every frame maps to the id of its
-nearest centroid. Fitting uses scikit-learn's ``KMeans`` (imported lazily inside
-:meth:`Vocabulary.fit` so the live daemon never loads it); mapping frames to words is
+nearest centroid. Fitting uses scikit-learn's ``KMeans`` (through ``kmeans.py``, which imports
+it lazily so the live daemon never loads it); mapping frames to words is
 numpy only, in ``assign.py``. Computing the features lives in ``features.py``, counting words into
 documents in ``index.py`` and saving a fitted vocabulary in ``store.py``.
 """
@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from motionwords.daemon.engine.assign import MIN_SOFT_WEIGHT, VocabularyKernel, as_features, check_soft
+from motionwords.daemon.engine.kmeans import DEFAULT_MAX_ITER, distinct_rows, fit_centroids
 
 __all__ = ["Vocabulary", "SCALINGS", "MIN_STD", "MIN_SOFT_WEIGHT"]
 
@@ -60,6 +61,12 @@ class Vocabulary:
         scaling statistics always use every frame).
     n_init : int, default 3
         k-means restarts; the run with the lowest inertia is kept.
+    init_frames : int, default 0
+        0 seeds each restart by k-means++ on every clustered frame; else on a seeded random
+        subset of this many of them (at least ``n_words``), Lloyd then running on all
+        (``kmeans.fit_centroids``).
+    max_iter : int, default 300
+        At most this many Lloyd iterations per restart.
     weights : float (n_features,) or None, default None
         Per-column weights, each finite and > 0; ``None`` weighs every column 1
         (see ``features.column_weights`` for the motion features' groups).
@@ -94,6 +101,8 @@ class Vocabulary:
         max_fit_frames: int = 100_000,
         n_init: int = 3,
         weights: ArrayLike | None = None,
+        init_frames: int = 0,
+        max_iter: int = DEFAULT_MAX_ITER,
     ) -> None:
         self.n_words = n_words
         self.scaling = scaling
@@ -101,6 +110,8 @@ class Vocabulary:
         self.max_fit_frames = max_fit_frames
         self.n_init = n_init
         self.weights = weights
+        self.init_frames = init_frames
+        self.max_iter = max_iter
 
     # ------------------------------------------------------------------ fitting
 
@@ -145,7 +156,7 @@ class Vocabulary:
         # in exactly the space that transform() maps frames into.
         z = (x - shift32.astype(np.float64)) / scale32.astype(np.float64)
 
-        n_distinct = _distinct_rows(z, self.n_words)
+        n_distinct = distinct_rows(z, self.n_words)
         if n_distinct < self.n_words:
             raise ValueError(
                 f"Vocabulary.fit needs at least n_words={self.n_words} distinct frames to "
@@ -153,15 +164,13 @@ class Vocabulary:
                 f"only {n_distinct} distinct ones. Use fewer words or more training clips."
             )
 
-        from sklearn.cluster import KMeans  # lazy: the live daemon never imports sklearn
-
-        kmeans = KMeans(n_clusters=self.n_words, n_init=self.n_init, random_state=self.seed)
-        kmeans.fit(z)
+        kmeans = fit_centroids(z, self.n_words, seed=self.seed, n_init=self.n_init,
+                               init_frames=self.init_frames, max_iter=self.max_iter)
         log.debug(
             "k-means: %d words over %d frames x %d features, inertia %.4g, %d iterations",
-            self.n_words, z.shape[0], n_features, kmeans.inertia_, kmeans.n_iter_,
+            self.n_words, z.shape[0], n_features, kmeans.inertia, kmeans.n_iter,
         )
-        self._set_state(shift32, scale32, kmeans.cluster_centers_.astype(np.float32))
+        self._set_state(shift32, scale32, kmeans.centroids.astype(np.float32))
         return self
 
     def fit_transform(self, features: ArrayLike) -> NDArray[np.int32]:
@@ -316,7 +325,7 @@ class Vocabulary:
     # ---------------------------------------------------------------- internals
 
     def _check_params(self) -> None:
-        for name in ("n_words", "seed", "max_fit_frames", "n_init"):
+        for name in ("n_words", "seed", "max_fit_frames", "n_init", "init_frames", "max_iter"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                 raise ValueError(f"Vocabulary {name} must be an int; got {value!r}")
@@ -324,6 +333,13 @@ class Vocabulary:
             raise ValueError(f"Vocabulary n_words must be >= 1; got {self.n_words}")
         if self.n_init < 1:
             raise ValueError(f"Vocabulary n_init must be >= 1; got {self.n_init}")
+        if self.max_iter < 1:
+            raise ValueError(f"Vocabulary max_iter must be >= 1; got {self.max_iter}")
+        if self.init_frames != 0 and self.init_frames < self.n_words:
+            raise ValueError(
+                f"Vocabulary init_frames must be 0 (seed on every frame) or >= n_words={self.n_words}; "
+                f"got {self.init_frames}"
+            )
         if self.seed < 0:
             raise ValueError(f"Vocabulary seed must be >= 0; got {self.seed}")
         if self.max_fit_frames < self.n_words:
@@ -366,21 +382,3 @@ class Vocabulary:
         self.n_words = int(centroids.shape[0])
         # The nearest-word search (float64 copies for the hot path), made once here.
         self.kernel = VocabularyKernel(shift, scale, centroids)
-
-
-def _distinct_rows(z: NDArray[np.float64], enough: int) -> int:
-    """The number of distinct rows of ``z`` when it is below ``enough``, else some number >= ``enough``.
-
-    A hash of each row's bits is a cheap lower bound (equal rows hash alike; ``-0.0`` is
-    folded into ``0.0`` first, as ``np.unique`` compares values): only a bound below
-    ``enough`` pays for the exact count, a sort of the rows.
-
-    >>> _distinct_rows(np.array([[0.0, 1.0], [-0.0, 1.0], [2.0, 1.0]]), 3)
-    2
-    """
-    bits = np.ascontiguousarray(z + 0.0).view(np.uint64)
-    odd = np.random.default_rng(0).integers(1, 2**62, size=z.shape[1], dtype=np.uint64) * np.uint64(2) + np.uint64(1)
-    n_hashes = int(np.unique((bits * odd).sum(axis=1, dtype=np.uint64)).size)  # mod 2**64
-    if n_hashes >= enough:
-        return n_hashes
-    return int(np.unique(z, axis=0).shape[0])

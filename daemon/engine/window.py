@@ -367,3 +367,7 @@ class WindowScorer:
     def top(self, k: int) -> TopK:
         """See :meth:`IncrementalScorer.top`."""
         return self.scorer.top(k)
+
+    def ranking_input(self, out: NDArray[np.float64]) -> float | None:
+        """See :meth:`IncrementalScorer.ranking_input`."""
+        return self.scorer.ranking_input(out)

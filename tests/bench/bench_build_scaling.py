@@ -8,7 +8,8 @@
    ``--scales``: the library's files copied S times into a temporary folder (each copy gets
    ``k`` trailing newlines so that its sha256, the parse cache's key, differs: symlinks would
    make every copy after the first a cache hit and the "cold" build a cached one), built
-   cold (empty ``build.cache_dir`` in /tmp) then again with that parse cache. Each stage
+   cold (empty ``build.cache_dir`` in /tmp) then again with that parse cache (the fit caches
+   cleared before each build, so that k-means runs every time). Each stage
    is timed: parse + features (the pool's wall time, and the workers' own seconds for parse
    and for features, summed over files: ``BuildSummary.worker_seconds``; clips whose features
    came from the cache too), the vocabularies' k-means (``build_fit.fit_vocabulary``, wall;
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import shutil
 import sys
 import tempfile
 import time
@@ -49,6 +51,7 @@ from motionwords.daemon.config import load_config, parse_overrides  # noqa: E402
 from motionwords.daemon.engine import index as index_module  # noqa: E402
 from motionwords.daemon.engine import vocabulary  # noqa: E402
 from motionwords.daemon.engine.order import OrderReranker  # noqa: E402
+from motionwords.daemon.vocabulary_cache import FOLDER as VOCABULARY_FOLDER  # noqa: E402
 from motionwords.protocol import rigs  # noqa: E402
 from motionwords.protocol.bvh import read_bvh  # noqa: E402
 from motionwords.protocol.kinematics import forward_kinematics  # noqa: E402
@@ -142,6 +145,10 @@ def copies(files: list[Path], scale: int, folder: Path) -> list[Path]:
 def _build(paths: list[Path], work: Path, cache: Path, labels: Path | None,
            sets: dict[str, object]) -> tuple[float, dict[str, float], object]:
     _timings.clear()
+    # "cached" here means the parse cache: the fit caches (vocabularies, index, order re-ranker,
+    # file hashes: daemon/vocabulary_cache.py and its siblings) are cleared so every fit stage is
+    # timed; bench_build_trees.py times the builds that read them back.
+    shutil.rmtree(cache / VOCABULARY_FOLDER, ignore_errors=True)
     config = load_config(None, {"build.cache_dir": str(cache), **sets}).build
     t0 = time.perf_counter()
     summary = build.build_index(paths, work / "index", config, labels_csv=labels, progress=None,

@@ -5,9 +5,11 @@ Each tree is run through its own virtual environment (``TREE/.venv/bin/python``)
 words, index, order re-ranker, save), on bandai1 and on copies of it (``--scales``; copies as in
 ``bench_build_scaling.py``: each with its own sha256, so "cold" is cold). For every scale and
 round the trees take turns: tree A cold (an empty ``build.cache_dir``), A cached (the same cache
-again), then B cold, B cached; the next round starts with B. Printed: wall seconds, the CPU
-seconds of the build and its children, and the build's own stage split (its ``time:`` line),
-per tree, with the best of the rounds; then B / A. The two indexes of a scale must be
+again), A with one clip changed, A cached again (:data:`KINDS`), then the same for B; the next
+round starts with B. Printed: wall seconds, the CPU seconds of the build and its children, and
+the build's own stage split (its ``time:`` line: parse+features, vocabulary+index split into
+vocabulary / words / index, save, order, each marked ``cached`` when read from the build
+cache), per tree, with the best of the rounds; then B / A. The two indexes of a scale must be
 byte-identical (``arrays.npz``), which is checked and printed.
 
     python tests/bench/bench_build_trees.py --trees /tmp/base5,. [--scales 1,16] [--rounds 1]
@@ -24,6 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -31,6 +34,12 @@ import machine  # noqa: E402
 from bench_build_scaling import BANDAI, TARGET_CACHED_S, TARGET_COLD_S, TARGET_FRAMES, copies  # noqa: E402
 
 CLI = "from motionwords.daemon.cli import main; raise SystemExit(main())"
+#: Builds per tree and round: an empty cache; the same cache again (every clip, and with
+#: session 6's fit caches the vocabularies, index and order re-ranker, from it); the same
+#: cache with one clip changed (its last frame dropped: that clip parsed again and every
+#: fit cache missed, so the vocabularies are fitted again). The index compared is the last
+#: one (the unchanged clips, built after the changed one was restored).
+KINDS = ("cold", "cached", "1 changed", "cached again")
 
 
 def _children_cpu() -> float:
@@ -54,6 +63,27 @@ def run_build(tree: Path, lib: Path, out: Path, cache: Path, labels: Path | None
     if done.returncode != 0:
         raise SystemExit(f"{tree}: build failed (exit {done.returncode}):\n{done.stderr[-2000:]}")
     return wall, cpu, (done.stdout + done.stderr).strip()
+
+
+def _change_one_clip(lib: Path) -> Callable[[], None]:
+    """Drop the last frame of one file (its features change; it stays a valid BVH); returns the undo."""
+    path = sorted(lib.glob("*.bvh"))[0]
+    link = os.readlink(path) if path.is_symlink() else None
+    old = path.read_bytes()
+    lines = old.rstrip(b"\n").split(b"\n")
+    frames_at = next(i for i, line in enumerate(lines) if line.strip().startswith(b"Frames:"))
+    lines[frames_at] = b"Frames: %d" % (int(lines[frames_at].split(b":")[1]) - 1)
+    path.unlink()  # a copy of its own, not a write through the link into the data set
+    path.write_bytes(b"\n".join(lines[:-1]) + b"\n")
+
+    def undo() -> None:
+        path.unlink()
+        if link is not None:
+            path.symlink_to(link)
+        else:
+            path.write_bytes(old)
+
+    return undo
 
 
 def _stages(summary: str) -> str:
@@ -96,10 +126,15 @@ def main(argv: list[str] | None = None) -> int:
                     name, tree = "AB"[t], trees[t]
                     sets = args.sets + (args.set_a if t == 0 else args.set_b)
                     cache = work / f"cache-{name}-{rnd}"
-                    for kind in ("cold", "cached"):
-                        wall, cpu, summary = run_build(tree, lib, work / f"index-{name}", cache,
-                                                       labels if labels.is_file() else None, sets, args.scheduler)
-                        print(f"{scale:2d}x {name} {kind:6s} round {rnd}: wall {wall:6.1f} s, cpu {cpu:6.1f} s | "
+                    for kind in KINDS:
+                        undo = _change_one_clip(lib) if kind == "1 changed" else None
+                        try:
+                            wall, cpu, summary = run_build(tree, lib, work / f"index-{name}", cache,
+                                                           labels if labels.is_file() else None, sets, args.scheduler)
+                        finally:
+                            if undo is not None:
+                                undo()
+                        print(f"{scale:2d}x {name} {kind:12s} round {rnd}: wall {wall:6.1f} s, cpu {cpu:6.1f} s | "
                               f"{_stages(summary)}", flush=True)
                         print("    " + machine.load_note(), flush=True)
                         if (name, kind) not in best or wall < best[(name, kind)][0]:
@@ -107,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
             same = (work / "index-A" / "arrays.npz").read_bytes() == (work / "index-B" / "arrays.npz").read_bytes()
             n_frames = re.search(r"frames (\d+)", summary)
             frames = int(n_frames.group(1)) if n_frames else 0
-            for kind in ("cold", "cached"):
+            for kind in KINDS:
                 a, b = best[("A", kind)], best[("B", kind)]
                 table.append((scale, kind, frames, a, b, same))
     print("\n| library | build | frames | A wall s (cpu) | B wall s (cpu) | B / A | B per 400k frames (target) | "

@@ -137,7 +137,16 @@ def load_vocabulary(index_dir: str | None):
 
     vocabulary = bench_ingest.engine_class().load(index_dir).vocabulary
     print(f"vocabularies from {index_dir} (built from the same clips with the default settings): no k-means here")
+    _print_kernel(vocabulary)
     return vocabulary
+
+
+def _print_kernel(vocabulary) -> None:
+    """Which word-search path the fused kernel takes (``FusedKernel.folded``, one flag per run of equal-sized
+    blocks: True = its own product with the bias folded in; absent on a tree before it)."""
+    folded = getattr(getattr(vocabulary, "kernel", None), "folded", None)
+    if folded is not None:
+        print(f"word kernel: folded bias per run of equal-sized blocks {folded} (False: the plain product's columns)")
 
 
 def _index_bytes(index) -> int:
@@ -280,6 +289,7 @@ def _main(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         if args.refit or vocabulary is None:
             vocabulary, index, _ = fit_library(library, config)
+            _print_kernel(vocabulary)
         else:
             index = fit_index(vocabulary, library, config)
         fit_s = time.perf_counter() - t0

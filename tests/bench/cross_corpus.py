@@ -158,6 +158,24 @@ GRID: tuple[Setting, ...] = (
     _s("root_smooth=.8", "root_smooth_s", root_smooth_s=0.8),
     _s("root_smooth=1", "root_smooth_s", root_smooth_s=1.0),
     _s("smooth.5+order", "rerank", root_smooth_s=0.5, order={"method": "order"}),
+    # ---- k-means speed settings (docs/scaling.md, "k-means settings against retrieval quality"); "s16-":
+    # fitted on the share of each dev set that the 100,000-frame sample leaves of a 16x library
+    # (6,250 frames), with the subset sizes divided by 16 too
+    _s("n_init=1", "kmeans", kmeans_n_init=1),
+    _s("n_init=2", "kmeans", kmeans_n_init=2),
+    _s("n1+init6k", "kmeans", kmeans_n_init=1, kmeans_init_frames=6000),
+    _s("n1+it20", "kmeans", kmeans_n_init=1, kmeans_max_iter=20),
+    _s("n1+init6k+it20", "kmeans", kmeans_n_init=1, kmeans_init_frames=6000, kmeans_max_iter=20),
+    _s("init6k+it20", "kmeans", kmeans_init_frames=6000, kmeans_max_iter=20),
+    _s("n1+init20k+it20", "kmeans", kmeans_n_init=1, kmeans_init_frames=20000, kmeans_max_iter=20),
+    _s("s16-default", "kmeans-s16", max_fit_frames=6250),
+    _s("s16-n_init=1", "kmeans-s16", max_fit_frames=6250, kmeans_n_init=1),
+    _s("s16-n_init=2", "kmeans-s16", max_fit_frames=6250, kmeans_n_init=2),
+    _s("s16-n1+init1250", "kmeans-s16", max_fit_frames=6250, kmeans_n_init=1, kmeans_init_frames=1250),
+    _s("s16-n1+it20", "kmeans-s16", max_fit_frames=6250, kmeans_n_init=1, kmeans_max_iter=20),
+    _s("s16-n1+init1250+it20", "kmeans-s16", max_fit_frames=6250, kmeans_n_init=1, kmeans_init_frames=1250,
+       kmeans_max_iter=20),
+    _s("s16-init1250+it20", "kmeans-s16", max_fit_frames=6250, kmeans_init_frames=1250, kmeans_max_iter=20),
     _s("zhang-2008", "vocabularies", limb_words=0, root_words=0, soft_words=1, scaling="raw", root_weight=0.01),
     Setting("dtw", "reference", dtw_only=True),
     Setting("dtw-limbs", "reference", rerank=(("columns", LIMBS),), dtw_only=True),
@@ -171,8 +189,9 @@ SETTINGS = {s.name: s for s in GRID}
 # --------------------------------------------------------------------------- models
 
 #: Fitted k-means vocabularies, shared by every setting that needs the same one: (clip ids,
-#: columns, n_words, column weights, scaling, seed, max_fit_frames) -> Vocabulary. Block weights,
-#: soft words, tf, stop list and documents do not change k-means, so they cost no refit.
+#: columns, n_words, column weights, scaling, seed, max_fit_frames, root smoothing, k-means
+#: settings) -> Vocabulary. Block weights, soft words, tf, stop list and documents do not
+#: change k-means, so they cost no refit.
 _VOCABULARIES: dict[tuple, Vocabulary] = {}
 #: Every library clip's words under one vocabulary set and soft assignment, shared by the
 #: settings that differ only in the index (stop list, tf, documents) or the re-ranker:
@@ -202,13 +221,15 @@ def _fit_vocabularies(clips: list[ClipData], config: BuildConfig) -> tuple[Vocab
     vocabularies, keys = [], []
     for block, k, w in zip(blocks, n_words, weights):
         key = (tuple(c.id for c in clips), block.columns, k, tuple(np.asarray(w).tolist()), config.scaling,
-               config.seed, config.max_fit_frames, config.root_smooth_s)
+               config.seed, config.max_fit_frames, config.root_smooth_s, config.kmeans_n_init,
+               config.kmeans_init_frames, config.kmeans_max_iter)
         if key not in _VOCABULARIES:
             if frames is None:
                 frames = np.concatenate([c.features for c in clips])
             _VOCABULARIES[key] = fit_vocabulary_set(frames[:, list(block.columns)], [Block("x", tuple(range(
                 len(block.columns))))], [k], column_weights=[w], scaling=config.scaling, seed=config.seed,
-                max_fit_frames=config.max_fit_frames).vocabularies[0]
+                max_fit_frames=config.max_fit_frames, n_init=config.kmeans_n_init,
+                init_frames=config.kmeans_init_frames, max_iter=config.kmeans_max_iter).vocabularies[0]
         vocabularies.append(_VOCABULARIES[key])
         keys.append((key, block.weight))
     return VocabularySet(vocabularies, blocks, clips[0].features.shape[1]), tuple(keys)

@@ -16,7 +16,8 @@ from motionwords.clients import synth
 from motionwords.daemon import build, parse_cache, parse_files
 from motionwords.daemon.config import BuildConfig, load_config
 from motionwords.daemon.engine.features import N_FEATURES
-from motionwords.daemon.engine.vocabulary import Vocabulary, _distinct_rows
+from motionwords.daemon.engine.kmeans import distinct_rows as _distinct_rows
+from motionwords.daemon.engine.vocabulary import Vocabulary
 from motionwords.protocol.errors import ConfigError
 
 
@@ -73,7 +74,8 @@ def test_kmeans_n_init_is_range_checked(bad: object) -> None:
 
 def test_fewer_restarts_on_a_sample_fit_other_centroids_of_the_same_space() -> None:
     clips = _clips(n_frames=200)
-    full, _, _ = build.fit_library(clips, BuildConfig(**SMALL))
+    full, _, _ = build.fit_library(clips, BuildConfig(kmeans_n_init=3, kmeans_init_frames=0, kmeans_max_iter=300,
+                                                      **SMALL))
     fast, _, _ = build.fit_library(clips, BuildConfig(max_fit_frames=300, kmeans_n_init=1, **SMALL))
     for a, b in zip(full.vocabularies, fast.vocabularies):
         # The scaling statistics use every frame in both; only the clustered sample differs.

@@ -31,6 +31,8 @@ ENGINE = [
     "poses",
     "index_checks",
     "assign",
+    "assign_runs",
+    "kmeans",
     "index_postings",
     "index_manifest",
     "index_ranking",
@@ -41,6 +43,7 @@ ENGINE = [
     "order_live",
     "order_store",
     "root_smoothing",
+    "live_top",
 ]
 PROTOCOL = ["errors", "messages", "wire", "osc", "bvh", "kinematics", "rigs", "limits", "vmc", "safe_files", "fields",
             "endpoints", "names", "bvh_hierarchy", "control_messages", "wire_maps", "osc_codec", "vmc_humanoid",
@@ -99,7 +102,8 @@ def test_tagger_never_imports_the_service():
     assert "motionwords.daemon.service" not in loaded
 
 
-@pytest.mark.parametrize("name", ["streams", "stream_table", "live_rules", "loaded_index"])
+@pytest.mark.parametrize("name", ["streams", "stream_table", "live_rules", "loaded_index", "live_batch",
+                                  "live_ranking", "live_skeletons"])
 def test_streams_open_no_sockets(name):
     loaded = _loaded_after_import(f"motionwords.daemon.{name}")
     assert not loaded & set(NO_SOCKETS), sorted(loaded & set(NO_SOCKETS))

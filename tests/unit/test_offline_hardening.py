@@ -269,7 +269,8 @@ def test_a_parse_cache_that_cannot_be_written_never_fails_the_build(lib: Path, t
     summary = build_index([lib], tmp_path / "out", _config(cache).build, progress=None)
     monkeypatch.undo()
     assert summary.n_clips == 3 and not summary.failures
-    assert not cache.exists() or not [p for p in cache.rglob("*") if p.is_file()]  # no partial entry left
+    # No partial parse entry left (the fit caches' whole entries, written in memory first, may be there).
+    assert not cache.exists() or not [p for p in cache.rglob("*") if p.is_file() and p.parent.name != "vocabularies"]
 
 
 def test_a_torn_cache_entry_is_detected_and_recomputed(lib: Path, tmp_path: Path, caplog) -> None:

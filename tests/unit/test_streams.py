@@ -234,20 +234,21 @@ def test_ranks_due_tells_which_frames_will_rank(engine, wave):
 
 
 def test_a_frame_failing_inside_a_batch_costs_only_that_frame(engine, wave, monkeypatch):
-    # Stream "b" hits a bug at the end of the second pass (words, window, ranking) of every
-    # frame that completes a feature row, after its ranking was made: that output goes with
-    # the frame, and "a", interleaved with it in the same batches, is untouched.
+    # Stream "b" hits a bug in the second pass (once its words are in its window) of every
+    # frame that completes a feature row: that output goes with the frame, and "a",
+    # interleaved with it in the same batches, is untouched (test_live_batch.py breaks the
+    # ranking itself).
     alone = StreamTable(engine, load_config())
     want = _result_keys(alone.handle_many([(f, f.t) for f in frames_of(wave, "a")])[0])
-    complete = StreamPipeline.complete
+    push = StreamPipeline.push
 
-    def broken(self, step, rows, words=None):
-        done = complete(self, step, rows, words)
+    def broken(self, rows, words=None):
+        due = push(self, rows, words)
         if self.stream == "b":
             raise RuntimeError("boom")
-        return done
+        return due
 
-    monkeypatch.setattr(StreamPipeline, "complete", broken)
+    monkeypatch.setattr(StreamPipeline, "push", broken)
     table = StreamTable(engine, load_config())
     both = [item for pair in zip(frames_of(wave, "a"), frames_of(wave, "b")) for item in pair]
     ranks, events, errors = [], [], []

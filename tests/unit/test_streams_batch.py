@@ -7,18 +7,20 @@ import pytest
 
 from motionwords.daemon import streams
 from motionwords.daemon.engine.poses import body_size
+from motionwords.daemon.live_skeletons import body_size_of, body_sizes
 
 
 @pytest.mark.parametrize("scale", [1e-3, 1.0, 1.7, 250.0, 1e6])
-def test_scalar_body_size_is_poses_body_size_bit_for_bit(scale: float) -> None:
-    # The skeleton topic's per-pose size in Python floats must equal the numpy reduction the
-    # clips' poses use, for any unit and any pose (not just close: the same float).
+def test_element_wise_body_size_is_poses_body_size_bit_for_bit(scale: float) -> None:
+    # The skeleton topic's sizes, element-wise over a group's poses, must equal the numpy
+    # reduction the clips' poses use, pose by pose, for any unit and any pose (the same float).
     rng = np.random.default_rng(int(scale * 1000) % 2**32)
     poses = rng.normal(size=(500, 15, 3)) * scale
     poses[:50] = np.round(poses[:50], 2)  # short decimals, as BVH files hold them
-    want = body_size(poses)
-    got = np.array([streams._body_size(p) for p in poses])
-    assert got.tobytes() == want.tobytes()
+    want = np.concatenate([body_size(p[None]) for p in poses])
+    assert body_sizes(poses).tobytes() == want.tobytes()
+    assert body_sizes(poses[:1]).tobytes() == want[:1].tobytes()
+    assert np.array([body_size_of(p) for p in poses]).tobytes() == want.tobytes()
 
 
 def test_step_words_assign_each_step_as_alone(monkeypatch) -> None:
