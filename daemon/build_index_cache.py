@@ -33,7 +33,7 @@ import numpy as np
 from motionwords.daemon.config import BuildConfig
 from motionwords.daemon.engine.index import MotionIndex
 from motionwords.daemon.engine.index_postings import IndexArrays
-from motionwords.daemon.vocabulary_cache import prune, read_or_discard, source_hash, write_atomic
+from motionwords.daemon.vocabulary_cache import prune, read_npz_entry, read_or_discard, source_hash, write_atomic
 from motionwords.protocol.safe_files import read_regular
 
 __all__ = ["INDEX_FORMAT_VERSION", "INDEX_MODULES", "MAX_INDEX_ENTRIES", "index_key", "read_index", "write_index"]
@@ -102,14 +102,9 @@ def _read(meta_file: Path, npz_file: Path, key: str, config: BuildConfig) -> Mot
     meta: Any = json.loads(read_regular(meta_file, 1 << 20))
     if not isinstance(meta, dict) or meta.get("format") != INDEX_FORMAT_VERSION or meta.get("key") != key:
         raise ValueError("format or key differs")
-    data = read_regular(npz_file, MAX_INDEX_BYTES)
-    if hashlib.sha256(data).hexdigest() != meta["npz_sha256"]:
-        raise ValueError("the arrays' SHA-256 differs from the metadata's")
-    with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-        arrays = {k: npz[k] for k in npz.files}  # each member's CRC-32 is checked as it is read
-    described = {k: [str(x.dtype), list(x.shape)] for k, x in arrays.items()}
-    if described != meta["arrays"] or set(arrays) != set(_ARRAYS):
-        raise ValueError(f"arrays {described} differ from the metadata's {meta['arrays']}")
+    arrays = read_npz_entry(npz_file, meta, MAX_INDEX_BYTES)
+    if set(arrays) != set(_ARRAYS):
+        raise ValueError(f"arrays {sorted(arrays)} are not an index's {sorted(_ARRAYS)}")
     # IndexArrays.checked (in from_arrays): lengths, monotone indptr, ids in range, finite values.
     index = MotionIndex.from_arrays(IndexArrays(**arrays, n_clips=int(meta["n_clips"]),
                                                 rate_hz=float(meta["rate_hz"])), stop_share=config.stop_share)

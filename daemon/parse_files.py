@@ -18,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
-import importlib.util
 import json
 import math
 import os
@@ -33,6 +32,7 @@ from motionwords.daemon.build_file_hashes import FileHashes, stable_stat
 from motionwords.daemon.config import BuildConfig
 from motionwords.daemon.engine.features import relational_features, resample
 from motionwords.daemon.engine.root_smoothing import smooth_frames, smooth_root_motion
+from motionwords.daemon.vocabulary_cache import source_hash
 from motionwords.protocol import rigs
 from motionwords.protocol.bvh import MAX_BVH_BYTES, parse_bvh, parse_bvh_bytes
 from motionwords.protocol.errors import BvhError, MotionwordsError
@@ -332,10 +332,4 @@ def feature_settings(config: BuildConfig) -> str:
 
 @functools.cache
 def _feature_code_hash() -> str:
-    h = hashlib.sha256()
-    for name in FEATURE_MODULES:
-        spec = importlib.util.find_spec(name)
-        h.update(name.encode())
-        if spec is not None and spec.origin and os.path.isfile(spec.origin):
-            h.update(Path(spec.origin).read_bytes())
-    return h.hexdigest()[:16]
+    return source_hash(FEATURE_MODULES, ())

@@ -55,7 +55,7 @@ from motionwords.protocol.safe_files import read_regular
 
 __all__ = ["FORMAT_VERSION", "NOT_VOCABULARY_SETTINGS", "FIT_MODULES", "MAX_ENTRIES", "FOLDER",
            "vocabulary_key", "read_vocabularies", "write_vocabularies", "cached_fit", "write_atomic", "prune",
-           "read_or_discard", "source_hash"]
+           "read_or_discard", "source_hash", "read_npz_entry"]
 
 log = logging.getLogger(__name__)
 
@@ -180,14 +180,7 @@ def _read(meta_file: Path, npz_file: Path, key: str, blocks: Sequence[Block]) ->
         raise ValueError(f"format {meta.get('format') if isinstance(meta, dict) else '?'} or key differs")
     if meta["blocks"] != [_block_meta(b) for b in blocks] or len(meta["params"]) != len(blocks):
         raise ValueError("its blocks are not this build's")
-    data = read_regular(npz_file, MAX_ENTRY_BYTES)
-    if hashlib.sha256(data).hexdigest() != meta["npz_sha256"]:
-        raise ValueError("the arrays' SHA-256 differs from the metadata's")
-    with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-        arrays = {k: npz[k] for k in npz.files}  # each member's CRC-32 is checked as it is read
-    described = {k: [str(a.dtype), list(a.shape)] for k, a in arrays.items()}
-    if described != meta["arrays"]:
-        raise ValueError(f"arrays {described} differ from the metadata's {meta['arrays']}")
+    arrays = read_npz_entry(npz_file, meta, MAX_ENTRY_BYTES)
     vocabularies = []
     for i, params in enumerate(meta["params"]):
         a = {name: arrays[f"{name}_{i}"] for name in _ARRAYS}
@@ -200,6 +193,24 @@ def _read(meta_file: Path, npz_file: Path, key: str, blocks: Sequence[Block]) ->
         vocabularies.append(Vocabulary.from_arrays(a["shift"], a["scale"], a["centroids"], weights=weights,
                                                    **params))
     return VocabularySet(vocabularies, blocks, int(meta["n_features"]))
+
+
+def read_npz_entry(npz_file: Path, meta: dict[str, Any], max_bytes: int) -> dict[str, np.ndarray]:
+    """The arrays of a fit cache entry's ``.npz``, checked against its metadata (``ValueError`` if not).
+
+    The file's SHA-256 must be ``meta["npz_sha256"]``, each member's CRC-32 holds (checked as
+    it is read, ``allow_pickle=False``) and the members' dtypes and shapes must be
+    ``meta["arrays"]``: shared by the vocabulary and index caches.
+    """
+    data = read_regular(npz_file, max_bytes)
+    if hashlib.sha256(data).hexdigest() != meta["npz_sha256"]:
+        raise ValueError("the arrays' SHA-256 differs from the metadata's")
+    with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    described = {k: [str(a.dtype), list(a.shape)] for k, a in arrays.items()}
+    if described != meta["arrays"]:
+        raise ValueError(f"arrays {described} differ from the metadata's {meta['arrays']}")
+    return arrays
 
 
 def _block_meta(block: Block) -> dict[str, Any]:
